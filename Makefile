@@ -1,0 +1,19 @@
+# Builds its own virtual environment; `make run` does the main job, `make test` runs the tests.
+PYTHON ?= python3
+VENV ?= .venv
+BIN := $(VENV)/bin
+
+$(BIN)/sts-reach: pyproject.toml
+	$(PYTHON) -m venv $(VENV)
+	$(BIN)/python -m pip install --quiet --upgrade pip
+	$(BIN)/python -m pip install --quiet -e '.[test]'
+	touch $@
+
+.PHONY: install run test
+install: $(BIN)/sts-reach
+
+run: install
+	$(BIN)/sts-reach run
+
+test: install
+	$(BIN)/python -m pytest -q

@@ -1,0 +1,49 @@
+"""The STS closed loop f_cl(t,x,p) = f(x, p, û(t) − K_LQR(t)(x − x̂(t))) (`eq:Nonlinear`) and the
+feedback law K(t,x,p) = û(t) − K_LQR(t)(x − x̂(t)) (`eq:feedback controller`)."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from .dynamics import f, f_and_jacobians
+from .lqr import LQRGain
+from .reference import TabulatedReference
+
+
+@dataclass(frozen=True, eq=False)
+class STSClosedLoop:
+    """The three-link model under the finite-horizon LQR; a :class:`~sts_core.system.ParametricSystem`."""
+
+    reference: TabulatedReference
+    gain: LQRGain
+    n_x: int = 6
+    n_p: int = 12
+
+    @property
+    def x0(self) -> np.ndarray:
+        return self.reference(0.0)[0]
+
+    def schedule(self, t: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """x̂(t), û(t), K_LQR(t) at an array of times."""
+        x_hat, u_hat, _, B2 = self.reference(t)
+        return x_hat, u_hat, self.gain.gain(t, B2)
+
+    @staticmethod
+    def feedback(sched, x: np.ndarray) -> np.ndarray:
+        """u = û − K_LQR (x − x̂) (`eq:feedback controller`); x (..., 6), sched with matching time axes."""
+        x_hat, u_hat, K = sched
+        return u_hat - np.einsum("...ij,...j->...i", K, x - x_hat)
+
+    def rhs(self, sched, x: np.ndarray, p: np.ndarray) -> np.ndarray:
+        return f(x, p, self.feedback(sched, x))
+
+    def rhs_and_jacobians(self, sched, x: np.ndarray, p: np.ndarray):
+        """f_cl, ∂f_cl/∂x = ∂f/∂x − ∂f/∂u K_LQR, ∂f_cl/∂p = ∂f/∂p (the Jacobians of `eq:sensitivity system`)."""
+        value, fx, fu, fp = f_and_jacobians(x, p, self.feedback(sched, x))
+        return value, fx - fu @ sched[2], fp
+
+    def input_sensitivity(self, sched, S_x: np.ndarray) -> np.ndarray:
+        """S^u = −K_LQR S^x (`eq:sensitivity u reduced`)."""
+        return -sched[2] @ S_x

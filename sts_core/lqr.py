@@ -1,0 +1,89 @@
+"""Finite-horizon LQR along the reference: `eq:LTV`, `eq:Ric`, `eq:LQRgain`."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.integrate import solve_ivp
+
+from .dynamics import f_and_jacobians
+from .reference import Reference, TabulatedReference
+
+
+def check_weights(Q: np.ndarray, R: np.ndarray, S: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Q, S symmetric positive semi-definite (6×6) and R symmetric positive definite (4×4), else ValueError."""
+    out = []
+    for name, W, n, strict in (("Q", Q, 6, False), ("R", R, 4, True), ("S", S, 6, False)):
+        W = np.asarray(W, dtype=float)
+        if W.ndim == 1:
+            W = np.diag(W)
+        if W.shape != (n, n):
+            raise ValueError(f"{name}: expected a {n}x{n} matrix or {n} diagonal entries, got shape {W.shape}")
+        if not np.all(np.isfinite(W)):
+            raise ValueError(f"{name}: entries must be finite")
+        if not np.allclose(W, W.T, rtol=1e-12, atol=0):
+            raise ValueError(f"{name}: must be symmetric")
+        lam = np.linalg.eigvalsh(W).min()
+        if (strict and lam <= 0) or (not strict and lam < -1e-12 * max(1.0, np.abs(W).max())):
+            kind = "positive definite" if strict else "positive semi-definite"
+            raise ValueError(f"{name}: must be {kind} (smallest eigenvalue {lam:.3g})")
+        out.append(W)
+    return tuple(out)
+
+
+def linearise(reference: Reference, t: np.ndarray):
+    """A(t) = ∂f/∂x, B1(t) = ∂f/∂p, B2(t) = ∂f/∂u at (x̂(t), p̂, û(t)) (`eq:LTV`), exact Jacobians."""
+    x_hat, u_hat = reference(t)
+    _, A, B2, B1 = f_and_jacobians(x_hat, reference.p_hat, u_hat)
+    return A, B1, B2
+
+
+@dataclass(frozen=True, eq=False)
+class LQRGain:
+    """K_LQR(t) = R⁻¹ B2(t)ᵀ P(t) (`eq:LQRgain`), P from `eq:Ric` solved backwards from P(tf) = S.
+
+    A(t), B2(t) come from the tabulated reference. P is the dense (continuous, 7th-order) interpolant of an explicit 8(5,3) Runge–Kutta solve
+    (DOP853) at the given tolerances, so K is available at any t in [0, tf], including the terminal
+    layer, where |K| rises from ~7e2 at t = 3.49 s to ~2e5 at tf.
+    """
+
+    reference: TabulatedReference
+    Q: np.ndarray
+    R: np.ndarray
+    S: np.ndarray
+    rtol: float = 1e-10
+    atol: float = 1e-6
+
+    def __post_init__(self) -> None:
+        Q, R, S = check_weights(self.Q, self.R, self.S)
+        object.__setattr__(self, "Q", Q)
+        object.__setattr__(self, "R", R)
+        object.__setattr__(self, "S", S)
+        R_inv = np.linalg.inv(R)
+        tf = self.reference.tf
+
+        def rhs(tau, y):  # τ = tf − t, so dP/dτ = −Ṗ
+            P = y.reshape(6, 6)
+            _, _, A, B2 = self.reference(tf - tau)
+            PB = P @ B2
+            dP = P @ A + A.T @ P - PB @ R_inv @ PB.T + Q
+            return (0.5 * (dP + dP.T)).ravel()
+
+        sol = solve_ivp(rhs, (0.0, tf), S.ravel(), method="DOP853", rtol=self.rtol, atol=self.atol, dense_output=True)
+        if not sol.success:
+            raise RuntimeError(f"Riccati equation (eq:Ric) failed: {sol.message}")
+        object.__setattr__(self, "_solution", sol.sol)
+        object.__setattr__(self, "_R_inv", R_inv)
+        object.__setattr__(self, "n_rhs_", sol.nfev)
+
+    def P(self, t: np.ndarray) -> np.ndarray:
+        t = np.asarray(t, dtype=float)
+        y = self._solution(self.reference.tf - t.ravel())  # (36, n)
+        return np.moveaxis(y, -1, 0).reshape(t.shape + (6, 6))
+
+    def gain(self, t: np.ndarray, B2: np.ndarray | None = None) -> np.ndarray:
+        """K_LQR(t), shape (..., 4, 6); pass B2(t) when it is already at hand."""
+        if B2 is None:
+            B2 = self.reference(t)[3]
+        return self._R_inv @ np.swapaxes(B2, -1, -2) @ self.P(t)

@@ -1,0 +1,1 @@
+"""The batch workflow: command line, configuration and (later) the Dask task graph."""
