@@ -7,6 +7,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from . import kernels
 from .dynamics import f, f_and_jacobians
 from .lqr import LQRGain
 from .reference import TabulatedReference
@@ -37,6 +38,18 @@ class STSClosedLoop:
         return u_hat - np.einsum("...ij,...j->...i", K, x - x_hat)
 
     def rhs(self, sched, x: np.ndarray, p: np.ndarray) -> np.ndarray:
+        """f_cl(t, x, p) for a batch (compiled kernel; :meth:`rhs_reference` is the NumPy twin)."""
+        out = np.empty_like(x)
+        kernels.closed_loop_rhs(x, p, *sched, out)
+        return out
+
+    def sensitivity_rhs(self, sched, Y: np.ndarray, p: np.ndarray) -> np.ndarray:
+        """[f_cl; vec(Ṡ)] for Y = [x, vec(S)] of shape (n, 78) (`eq:sensitivity system`, compiled)."""
+        out = np.empty_like(Y)
+        kernels.closed_loop_sensitivity_rhs(Y, p, *sched, out)
+        return out
+
+    def rhs_reference(self, sched, x: np.ndarray, p: np.ndarray) -> np.ndarray:
         return f(x, p, self.feedback(sched, x))
 
     def rhs_and_jacobians(self, sched, x: np.ndarray, p: np.ndarray):

@@ -15,7 +15,10 @@ def check_weights(Q: np.ndarray, R: np.ndarray, S: np.ndarray) -> tuple[np.ndarr
     """Q, S symmetric positive semi-definite (6×6) and R symmetric positive definite (4×4), else ValueError."""
     out = []
     for name, W, n, strict in (("Q", Q, 6, False), ("R", R, 4, True), ("S", S, 6, False)):
-        W = np.asarray(W, dtype=float)
+        try:
+            W = np.asarray(W, dtype=float)
+        except (TypeError, ValueError) as exc:
+            raise ValueError(f"{name}: not a numeric matrix ({exc})") from None
         if W.ndim == 1:
             W = np.diag(W)
         if W.shape != (n, n):

@@ -50,6 +50,7 @@ class STSProblem:
         if not (self.atol > 0 and np.isfinite(self.atol)):
             raise ValueError(f"atol: must be positive, got {self.atol}")
         check_weights(self.Q, self.R, self.S)
+        self.plan  # an impossible final pose is refused here, before any work starts
 
     @property
     def t_eval(self) -> np.ndarray:

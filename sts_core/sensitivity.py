@@ -2,13 +2,14 @@
 
     ẋ = φ(t,x,p),  Ṡ = ∂φ/∂x S + ∂φ/∂p,  x(t0) = x0,  S(t0) = 0,
 
-for a whole batch of parameter vectors at once, with an explicit Dormand–Prince 5(4) pair, one
-step size shared by the batch (the error of the worst sample decides, so every sample meets the
-tolerance), PI step-size control and steps that land exactly on the output times.
+for a whole batch of parameter vectors at once, with an explicit Runge–Kutta pair (DOP853 by
+default, Dormand–Prince 5(4) as an option; :mod:`sts_core.tableaux`), one step size shared by the
+batch (the error of the worst sample decides, so every sample meets the tolerance), and steps that
+land exactly on the output times.
 
 Stiffness: the STS closed loop has eigenvalues of 175–430 1/s over most of the horizon and about
 1.3e5 1/s in the last millisecond (the terminal layer of the LQR gain). An explicit method is
-accurate there provided its step stays below its stability limit (≈ 3.3/|λ| for this pair); the error
+accurate there provided its step stays below its stability limit (a few units over |λ|); the error
 control enforces that by itself, costing some tens of extra steps in the last millisecond, and the
 gain K_LQR(t) is evaluated exactly (dense Riccati solution), never interpolated on a coarse grid.
 
@@ -23,8 +24,10 @@ from enum import IntEnum
 from typing import Callable
 
 import numpy as np
+from numba import njit, prange
 
 from .system import ParametricSystem
+from .tableaux import TABLEAUX, Tableau
 
 
 class Status(IntEnum):
@@ -34,18 +37,45 @@ class Status(IntEnum):
     MAX_STEPS = 3
 
 
-# Dormand & Prince (1980), RK5(4)7FM; FSAL.
-_C = np.array([0.0, 1 / 5, 3 / 10, 4 / 5, 8 / 9, 1.0, 1.0])
-_A = [
-    [],
-    [1 / 5],
-    [3 / 40, 9 / 40],
-    [44 / 45, -56 / 15, 32 / 9],
-    [19372 / 6561, -25360 / 2187, 64448 / 6561, -212 / 729],
-    [9017 / 3168, -355 / 33, 46732 / 5247, 49 / 176, -5103 / 18656],
-    [35 / 384, 0.0, 500 / 1113, 125 / 192, -2187 / 6784, 11 / 84],
-]
-_E = np.array([71 / 57600, 0.0, -71 / 16695, 71 / 1920, -17253 / 339200, 22 / 525, -1 / 40])
+@njit(parallel=True, cache=True)
+def _stage_state(Y, K, coeffs, n_stages, h, out):
+    """out = Y + h Σ_{j<n_stages} coeffs[j] K[:, j] (one pass, no temporaries); K is (n, stages, width)."""
+    for i in prange(Y.shape[0]):
+        for c in range(Y.shape[1]):
+            out[i, c] = 0.0
+        for j in range(n_stages):
+            w = h * coeffs[j]
+            if w != 0.0:
+                for c in range(Y.shape[1]):
+                    out[i, c] += w * K[i, j, c]
+        for c in range(Y.shape[1]):
+            out[i, c] += Y[i, c]
+
+
+@njit(parallel=True, cache=True)
+def _error_norms(Y, Y_new, K, e5, e3, use_e3, h, rtol, atol, out):
+    """Per-sample error norm of the pair (RMS over components, scaled by atol + rtol max(|Y|, |Y_new|));
+    DOP853's combined 5th/3rd-order estimate when use_e3. inf where non-finite."""
+    n_c = Y.shape[1]
+    for i in prange(Y.shape[0]):
+        s5 = 0.0
+        s3 = 0.0
+        for c in range(n_c):
+            err5 = 0.0
+            err3 = 0.0
+            for j in range(K.shape[1]):
+                err5 += e5[j] * K[i, j, c]
+                if use_e3:
+                    err3 += e3[j] * K[i, j, c]
+            scale = atol + rtol * max(abs(Y[i, c]), abs(Y_new[i, c]))
+            s5 += (err5 / scale) ** 2
+            s3 += (err3 / scale) ** 2
+        if use_e3:
+            denom = s5 + 0.01 * s3
+            norm = abs(h) * s5 / np.sqrt(denom * n_c) if denom > 0 else 0.0
+        else:
+            norm = abs(h) * np.sqrt(s5 / n_c)
+        out[i] = norm if np.isfinite(norm) else np.inf
 
 
 @dataclass(frozen=True)
@@ -64,6 +94,8 @@ class Solution:
 def _stage(system, sched, Y, p, n_x, n_p, sensitivities):
     if not sensitivities:
         return system.rhs(sched, Y, p)
+    if hasattr(system, "sensitivity_rhs"):  # a fused kernel, when the system has one
+        return system.sensitivity_rhs(sched, Y, p)
     value, jx, jp = system.rhs_and_jacobians(sched, Y[:, :n_x], p)
     S = Y[:, n_x:].reshape(-1, n_x, n_p)
     return np.concatenate([value, (jx @ S + jp).reshape(len(Y), -1)], axis=1)
@@ -77,14 +109,18 @@ def integrate(
     sensitivities: bool = True,
     rtol: float = 1e-8,
     atol: float = 1e-10,
+    method: str = "dop853",
+    y0: np.ndarray | None = None,
     first_step: float = 1e-4,
     max_steps: int = 200_000,
     progress: Callable[[float], None] | None = None,
 ) -> Solution:
     """Integrate φ (and S when ``sensitivities``) for every row of ``p`` (n, n_p), output at ``t_eval``.
 
-    ``t_eval[0]`` is t0. Tolerances apply to every component of x and of S:
-    |error| ≤ atol + rtol·|value| in the RMS norm of each sample.
+    ``t_eval[0]`` is t0, where x = system.x0 and S = 0 unless ``y0`` (n, n_x [+ n_x·n_p]) gives the
+    initial [x, vec(S)] of each sample (S row-major). Tolerances apply to every component of x and of S:
+    |error| ≤ atol + rtol·|value| in the RMS norm of each sample. ``progress(t)`` is called at each
+    output time reached.
     """
     p = np.atleast_2d(np.asarray(p, dtype=float))
     t_eval = np.asarray(t_eval, dtype=float)
@@ -92,19 +128,31 @@ def integrate(
         raise ValueError("t_eval: output times must be a finite, strictly increasing 1-D grid of at least 2 points")
     if not (0 < rtol < 1 and atol > 0):
         raise ValueError(f"rtol/atol: need 0 < rtol < 1 and atol > 0, got rtol={rtol}, atol={atol}")
+    if method not in TABLEAUX:
+        raise ValueError(f"method: expected one of {sorted(TABLEAUX)}, got {method!r}")
+    tab: Tableau = TABLEAUX[method]
+    n_s = tab.stages
+    stage_times = np.append(tab.c, 1.0)
+    e3 = tab.e3 if tab.e3 is not None else np.zeros_like(tab.e5)
+    exponent = -1.0 / tab.order
     n, n_x, n_p = len(p), system.n_x, system.n_p
+    if p.shape[1] != n_p:
+        raise ValueError(f"p: expected parameter vectors of length {n_p}, got shape {p.shape}")
     width = n_x + (n_x * n_p if sensitivities else 0)
     out = np.full((n, t_eval.size, width), np.nan)
     status = np.full(n, Status.SUCCESS, dtype=np.int8)
 
-    Y = np.zeros((n, width))
-    Y[:, :n_x] = system.x0
-    out[:, 0] = Y
-    active = np.arange(n)
-    t, h, err_old = float(t_eval[0]), float(first_step), 1e-4
+    Ya = np.zeros((n, width))  # states of the samples still active, in the order of `active`
+    Ya[:, :n_x] = system.x0
+    if y0 is not None:
+        Ya[...] = np.broadcast_to(np.asarray(y0, dtype=float), Ya.shape)
+    out[:, 0] = Ya
+    active, pa = np.arange(n), p.copy()
+    Ka = np.empty((n, n_s + 1, width))  # stages and f(t+h, y_new); Ka[:, 0] is carried across steps (FSAL)
+    t, h = float(t_eval[0]), float(first_step)
     h_min = 1e-14 * max(1.0, abs(t_eval[-1]))
     n_steps = n_rejected = n_rhs = 0
-    k1 = None
+    have_k1 = False
     i_next = 1
     while i_next < t_eval.size and active.size:
         if n_steps + n_rejected >= max_steps:
@@ -113,50 +161,50 @@ def integrate(
         t_next = t_eval[i_next]
         landing = t + h >= t_next - 1e-12 * max(1.0, abs(t_next))
         h_step = t_next - t if landing else h
-        sched = system.schedule(t + _C * h_step)
-        Ya, pa = Y[active], p[active]
-        if k1 is None:
-            k1 = _stage(system, tuple(s[0] for s in sched), Ya, pa, n_x, n_p, sensitivities)
+        sched = system.schedule(t + stage_times * h_step)
+        if not have_k1:
+            Ka[:, 0] = _stage(system, tuple(s[0] for s in sched), Ya, pa, n_x, n_p, sensitivities)
             n_rhs += 1
-        ks = [k1]
-        for i in range(1, 7):
-            Yi = Ya + h_step * sum(a * k for a, k in zip(_A[i], ks) if a != 0.0)
-            ks.append(_stage(system, tuple(s[i] for s in sched), Yi, pa, n_x, n_p, sensitivities))
-        n_rhs += 6
-        Y_new = Yi  # stage 7 is the 5th-order solution (FSAL)
-        err = h_step * sum(e * k for e, k in zip(_E, ks) if e != 0.0)
-        scale = atol + rtol * np.maximum(np.abs(Ya), np.abs(Y_new))
-        err_norm = np.sqrt(np.mean((err / scale) ** 2, axis=1))
-        bad = ~np.isfinite(err_norm) | ~np.all(np.isfinite(Y_new), axis=1)
-        if bad.any():
-            status[active[bad]] = Status.NONFINITE
-            keep = ~bad
-            active, k1 = active[keep], None
-            continue
-        worst = float(err_norm.max())
-        if worst <= 1.0:
+            have_k1 = True
+        Yi = np.empty_like(Ya)
+        for i in range(1, n_s):
+            _stage_state(Ya, Ka, tab.a[i], i, h_step, Yi)
+            Ka[:, i] = _stage(system, tuple(s[i] for s in sched), Yi, pa, n_x, n_p, sensitivities)
+        Y_new = np.empty_like(Ya)
+        _stage_state(Ya, Ka, tab.b, n_s, h_step, Y_new)
+        Ka[:, n_s] = _stage(system, tuple(s[n_s] for s in sched), Y_new, pa, n_x, n_p, sensitivities)
+        n_rhs += n_s
+        err_norm = np.empty(active.size)
+        _error_norms(Ya, Y_new, Ka, tab.e5, e3, tab.e3 is not None, h_step, rtol, atol, err_norm)
+        keep = np.isfinite(err_norm) & np.all(np.isfinite(Ka[:, n_s]), axis=1)
+        worst = float(err_norm[keep].max()) if keep.any() else 0.0
+        if not keep.all():
+            status[active[~keep]] = Status.NONFINITE
+        elif worst <= 1.0:
             t += h_step
-            Y[active] = Y_new
-            k1 = ks[6]
+            Ya = Y_new
+            Ka[:, 0] = Ka[:, n_s]
             n_steps += 1
-            factor = min(5.0, max(0.2, 0.9 * worst ** -0.17 * err_old**0.04)) if worst > 0 else 5.0
-            err_old = max(worst, 1e-4)
+            factor = min(10.0, 0.9 * worst**exponent) if worst > 0 else 10.0
             if landing:
-                out[active, i_next] = Y_new
+                out[active, i_next] = Ya
                 i_next += 1
                 if progress is not None:
                     progress(t)
-                h = max(h, h_step * factor) if h_step < h else h_step * factor
+                h = max(h, h_step * factor)  # a step shortened to land does not shrink the next
             else:
                 h = h_step * factor
+            continue
         else:
             n_rejected += 1
-            h = h_step * max(0.2, 0.9 * worst ** -0.2)
-            if h < h_min:
-                # The batch cannot meet the tolerance: freeze the samples that fail it, go on with the rest.
-                failing = err_norm > 1.0
-                status[active[failing]] = Status.STEP_SIZE_COLLAPSE
-                active, k1, h = active[~failing], (k1[~failing] if k1 is not None else None), h_min * 1e3
+            h = h_step * max(0.2, 0.9 * worst**exponent)
+            if h >= h_min:
+                continue
+            # The batch cannot meet the tolerance: freeze the samples that fail it, go on with the rest.
+            keep = err_norm <= 1.0
+            status[active[~keep]] = Status.STEP_SIZE_COLLAPSE
+            h = h_step
+        active, Ya, pa, Ka = active[keep], Ya[keep], pa[keep], Ka[keep]
     # A failed sample keeps the outputs it reached before failing; the rest stay NaN.
     x = out[..., :n_x]
     S_x = out[..., n_x:].reshape(n, t_eval.size, n_x, n_p) if sensitivities else None

@@ -15,6 +15,8 @@ class ParametricSystem(Protocol):
     ``schedule(t)`` returns the time-dependent data of φ (reference, gains…) at an array of times,
     each array with the time axes in front; the integrator evaluates it once for all stage times of
     a step and hands one time slice to ``rhs``/``rhs_and_jacobians``. Batched: x (n, n_x), p (n, n_p).
+    A system may also offer ``sensitivity_rhs(sched, Y, p)``, the fused right-hand side of
+    [x; vec(S)] (S row-major), which the integrator then uses instead of the Jacobians.
     """
 
     x0: np.ndarray

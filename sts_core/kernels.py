@@ -1,0 +1,88 @@
+"""Compiled per-sample kernels of the STS closed loop (numba), for the batched integrator's hot loop.
+
+Same equations as :mod:`sts_core.dynamics` and :mod:`sts_core.closed_loop` (the NumPy versions, which
+the tests compare these against), fused per sample so that nothing but the batch loop is left:
+f_cl of `eq:Nonlinear` and the sensitivity right-hand side of `eq:sensitivity system`,
+Ṡ = (∂f/∂x − ∂f/∂u K_LQR) S + ∂f/∂p, with ∂θ̈/∂q = M⁻¹ ∂r/∂q (see :func:`sts_core.model.compiled_dynamics`).
+The model terms come from ``_generated.py`` (printed from :mod:`sts_core.model`). Small products are
+written as loops: numba's ``@`` calls BLAS, whose per-call cost dominates at these sizes.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numba import njit, prange
+
+from . import _generated
+
+_mass_and_forcing = njit(cache=True)(_generated.mass_and_forcing)
+_residual_jacobians = njit(cache=True)(_generated.residual_jacobians)
+
+
+@njit(cache=True)
+def _inv3(M, out):
+    a, b, c = M[0, 0], M[0, 1], M[0, 2]
+    d, e, f = M[1, 0], M[1, 1], M[1, 2]
+    g, h, k = M[2, 0], M[2, 1], M[2, 2]
+    A, B, C = e * k - f * h, f * g - d * k, d * h - e * g
+    det = a * A + b * B + c * C
+    out[0, 0], out[1, 0], out[2, 0] = A / det, B / det, C / det
+    out[0, 1], out[1, 1], out[2, 1] = (c * h - b * k) / det, (a * k - c * g) / det, (b * g - a * h) / det
+    out[0, 2], out[1, 2], out[2, 2] = (b * f - c * e) / det, (c * d - a * f) / det, (a * e - b * d) / det
+
+
+@njit(cache=True)
+def _accelerations(x, p, x_hat, u_hat, K, M, Minv, A, b, u, a):
+    """u = û − K_LQR(x − x̂); a = θ̈ = M⁻¹(A_τu − F). Fills M, Minv, A, b, u, a."""
+    for r in range(4):
+        acc = u_hat[r]
+        for c in range(6):
+            acc -= K[r, c] * (x[c] - x_hat[c])
+        u[r] = acc
+    _mass_and_forcing(x[0], x[1], x[2], x[3], x[4], x[5], p[0], p[1], p[2], p[3], p[4], p[5], p[6], p[7],
+                      p[8], p[9], p[10], p[11], u[0], u[1], u[2], u[3], M, A, b)
+    _inv3(M, Minv)
+    for r in range(3):
+        a[r] = Minv[r, 0] * b[0] + Minv[r, 1] * b[1] + Minv[r, 2] * b[2]
+
+
+@njit(parallel=True, cache=True)
+def closed_loop_rhs(X, P, x_hat, u_hat, K, out):
+    """out[i] = f_cl(t, X[i], P[i]) for the batch; x_hat, u_hat, K at the stage time."""
+    for i in prange(X.shape[0]):
+        M, Minv, A = np.empty((3, 3)), np.empty((3, 3)), np.zeros((3, 4))  # A has structural zeros
+        b, u, a = np.empty(3), np.empty(4), np.empty(3)
+        _accelerations(X[i], P[i], x_hat, u_hat, K, M, Minv, A, b, u, a)
+        for r in range(3):
+            out[i, r] = X[i, 3 + r]
+            out[i, 3 + r] = a[r]
+
+
+@njit(parallel=True, cache=True)
+def closed_loop_sensitivity_rhs(Y, P, x_hat, u_hat, K, out):
+    """out[i] = [f_cl; vec(Ṡ)] for Y[i] = [x; vec(S)] (S row-major 6×12), `eq:sensitivity system`."""
+    for i in prange(Y.shape[0]):
+        M, Minv, A = np.empty((3, 3)), np.empty((3, 3)), np.zeros((3, 4))  # A has structural zeros
+        b, u, a = np.empty(3), np.empty(4), np.empty(3)
+        drdx, drdp = np.zeros((3, 6)), np.zeros((3, 12))
+        G, jx = np.empty((3, 6)), np.empty((3, 6))
+        x, p = Y[i, 0:6], P[i]
+        _accelerations(x, p, x_hat, u_hat, K, M, Minv, A, b, u, a)
+        _residual_jacobians(x[0], x[1], x[2], x[3], x[4], x[5], p[0], p[1], p[2], p[3], p[4], p[5], p[6], p[7],
+                            p[8], p[9], p[10], p[11], u[0], u[1], u[2], u[3], a[0], a[1], a[2], drdx, drdp)
+        for r in range(3):  # G = ∂r/∂x − A_τ K_LQR
+            for c in range(6):
+                G[r, c] = drdx[r, c] - (A[r, 0] * K[0, c] + A[r, 1] * K[1, c] + A[r, 2] * K[2, c] + A[r, 3] * K[3, c])
+        for r in range(3):  # bottom rows of ∂f_cl/∂x = M⁻¹ G
+            for c in range(6):
+                jx[r, c] = Minv[r, 0] * G[0, c] + Minv[r, 1] * G[1, c] + Minv[r, 2] * G[2, c]
+        for r in range(3):
+            out[i, r] = x[3 + r]
+            out[i, 3 + r] = a[r]
+        for r in range(3):
+            for c in range(12):
+                out[i, 6 + 12 * r + c] = Y[i, 6 + 12 * (3 + r) + c]  # d/dt S[θ rows] = S[θ̇ rows]
+                acc = Minv[r, 0] * drdp[0, c] + Minv[r, 1] * drdp[1, c] + Minv[r, 2] * drdp[2, c]
+                for k in range(6):
+                    acc += jx[r, k] * Y[i, 6 + 12 * k + c]
+                out[i, 42 + 12 * r + c] = acc

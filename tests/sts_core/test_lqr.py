@@ -1,0 +1,41 @@
+"""The finite-horizon LQR (`eq:LTV`, `eq:Ric`, `eq:LQRgain`) and the tabulated reference."""
+
+import numpy as np
+
+from sts_core import LQRGain, linearise
+
+
+def test_tabulated_reference_matches_exact_reference(problem):
+    tab = problem.reference
+    t = np.random.default_rng(0).uniform(0, problem.tf, 3000)
+    t = np.concatenate([t, tab.breaks, tab.breaks + 1e-9, tab.breaks - 1e-9]).clip(0, problem.tf)
+    x, u = tab.reference(t)
+    A, _, B2 = linearise(tab.reference, t)
+    xt, ut, At, B2t = tab(t)
+    for exact, table in ((x, xt), (u, ut), (A, At), (B2, B2t)):
+        # Measured 2e-14 (x), 2.4e-13 (u), 1.1e-13 (A), 2.6e-14 (B2), relative to the largest entry.
+        assert np.abs(exact - table).max() / np.abs(exact).max() < 1e-9
+
+
+def test_allocation_switches_are_the_table_breaks(problem):
+    # F_y >= 0 binds between the two interior breaks (measured 3.2628 s and 3.4024 s).
+    breaks = problem.reference.breaks
+    assert len(breaks) == 4 and 3.26 < breaks[1] < 3.27 and 3.40 < breaks[2] < 3.41
+    inside = np.linspace(breaks[1], breaks[2], 50)[1:-1]
+    assert np.all(problem.reference.reference(inside)[1][:, 3] == 0.0)  # exact allocation: F_y = 0
+    assert np.abs(problem.reference(inside)[1][:, 3]).max() < 1e-12  # the table's spline of zeros
+
+
+def test_riccati_solution_accuracy_and_terminal_layer(problem):
+    gain = problem.closed_loop.gain
+    tight = LQRGain(problem.reference, problem.Q, problem.R, problem.S, rtol=1e-12, atol=1e-8)
+    t = np.linspace(0, problem.tf, 3501)
+    K, K_tight = gain.gain(t), tight.gain(t)
+    rel = np.linalg.norm(K - K_tight, axis=(1, 2)) / np.linalg.norm(K_tight, axis=(1, 2))
+    assert rel.max() < 5e-5  # measured 8e-6 at rtol 1e-10 against 1e-12, terminal layer included
+    np.testing.assert_allclose(gain.P(problem.tf), problem.S, rtol=1e-12)
+    P = gain.P(t)
+    assert np.abs(P - np.swapaxes(P, 1, 2)).max() < 1e-8 * np.abs(P).max()
+    assert np.linalg.eigvalsh(P).min() > 0
+    size = np.abs(gain.gain(np.array([3.49, 3.5]))).max(axis=(1, 2))
+    assert 5e2 < size[0] < 1e3 and 1e5 < size[1] < 3e5  # |K| ~7e2 at 3.49 s, ~2e5 at tf

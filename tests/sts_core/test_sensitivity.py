@@ -1,0 +1,149 @@
+"""The batched integrator of `eq:Nonlinear` with `eq:sensitivity system`: accuracy against SciPy and
+finite differences, the compiled kernels against the NumPy equations, failure handling."""
+
+import numpy as np
+import pytest
+from scipy.integrate import solve_ivp
+
+from sts_core import Status, integrate, latin_hypercube
+from sts_core import codegen
+
+
+def test_nominal_closed_loop_follows_the_reference(problem):
+    cl = problem.closed_loop
+    sol = integrate(cl, problem.box.nominal, problem.t_eval, rtol=problem.rtol, atol=problem.atol)
+    x_hat = cl.reference(problem.t_eval)[0]
+    # x(t; p̂) = x̂(t) exactly in exact arithmetic; measured 2.7e-11 rad at rtol 1e-8.
+    assert np.abs(sol.x[0] - x_hat).max() < 1e-8
+    assert sol.status[0] == Status.SUCCESS
+
+
+def test_compiled_kernels_match_numpy_equations(problem):
+    cl = problem.closed_loop
+    rng = np.random.default_rng(3)
+    P = latin_hypercube(problem.box, 40, 3)
+    for t in (0.0, 1.3, 3.3, 3.4999):
+        sched = cl.schedule(np.array(t))
+        X = sched[0] + rng.normal(scale=0.02, size=(40, 6))
+        S = rng.normal(size=(40, 6, 12))
+        value, jx, jp = cl.rhs_and_jacobians(sched, X, P)
+        expected = np.concatenate([value, (jx @ S + jp).reshape(40, -1)], axis=1)
+        got = cl.sensitivity_rhs(sched, np.concatenate([X, S.reshape(40, -1)], axis=1), P)
+        np.testing.assert_allclose(got, expected, rtol=1e-12, atol=1e-12 * np.abs(expected).max())
+        np.testing.assert_allclose(cl.rhs(sched, X, P), cl.rhs_reference(sched, X, P), rtol=1e-12, atol=1e-9)
+
+
+def _scipy_reference(cl, p, t_eval, y0):
+    """Per-sample solve_ivp (SciPy's DOP853 at rtol 1e-11) of [x; vec S] — the same right-hand side
+    (the compiled kernel, itself checked against the NumPy equations above), another integrator."""
+
+    def fun(t, y):
+        return cl.sensitivity_rhs(cl.schedule(np.array(t)), y[None], p[None])[0]
+
+    sol = solve_ivp(fun, (t_eval[0], t_eval[-1]), y0, method="DOP853", t_eval=t_eval, rtol=1e-11, atol=1e-13)
+    assert sol.success
+    return sol.y.T
+
+
+@pytest.mark.parametrize("method", ["dop853", "dopri5"])
+def test_batched_integrator_matches_solve_ivp(problem, method):
+    """Two windows of the horizon, each from a common initial state: the start, and the end with the
+    terminal layer of the gain. (The whole horizon at rtol 1e-11 takes minutes in SciPy; measured
+    once for the note of issue 2: DOP853 at rtol 1e-8 agrees to 6e-11 in x and 7e-8 in S, relative
+    to each component's scale, and to 1.3e-12 rad in x at tf.)"""
+    cl = problem.closed_loop
+    P = latin_hypercube(problem.box, 3, 11)
+    t = problem.t_eval
+    for window in (t[:21], t[-21:]):
+        start = integrate(cl, P, t[t <= window[0]], rtol=1e-10, atol=1e-12) if window[0] > 0 else None
+        y0 = (np.concatenate([cl.x0, np.zeros(72)])[None].repeat(3, 0) if start is None else
+              np.concatenate([start.x[:, -1], start.S_x[:, -1].reshape(3, -1)], axis=1))
+        sol = integrate(cl, P, window, y0=y0, rtol=problem.rtol, atol=problem.atol, method=method)
+        assert np.all(sol.status == Status.SUCCESS)
+        ref = _scipy_reference(cl, P[1], window, y0[1])
+        ours = np.concatenate([sol.x[1], sol.S_x[1].reshape(len(window), -1)], axis=1)
+        rel = np.abs(ours - ref) / np.abs(ref).max(axis=0).clip(1e-12)
+        assert rel[:, :6].max() < 1e-7, rel[:, :6].max()
+        assert rel.max() < 2e-6, rel.max()
+
+
+def test_sensitivities_match_finite_differences_of_trajectories(problem):
+    cl = problem.closed_loop
+    p0 = latin_hypercube(problem.box, 1, 5)[0]
+    h = 1e-4 * problem.box.width  # central differences: truncation error ~ (h/width)^2 ~ 1e-8
+    P = np.vstack([p0 + np.diag(h), p0 - np.diag(h)])
+    t_eval = problem.t_eval
+    fd_sol = integrate(cl, P, t_eval, sensitivities=False, rtol=1e-12, atol=1e-14)
+    fd = (fd_sol.x[:12] - fd_sol.x[12:]) / (2 * h)[:, None, None]  # (param, T, state)
+    fd = np.moveaxis(fd, 0, -1)
+    sol = integrate(cl, p0, t_eval, rtol=1e-10, atol=1e-12)
+    scale = np.abs(fd).max(axis=0, keepdims=True)
+    rel = np.abs(sol.S_x[0] - fd) / np.where(scale > 0, scale, 1.0)
+    # Measured ~1e-7 (FD truncation and the trajectories' integration error divided by 2h).
+    assert rel.max() < 1e-5, rel.max()
+
+
+class Riccati1D:
+    """ẋ = p1 x² − p2 x, x(0) = 1: blows up in finite time when p1 > p2 (a sample that must fail)."""
+
+    x0 = np.ones(1)
+    n_x = 1
+    n_p = 2
+
+    def schedule(self, t):
+        return (np.asarray(t),)
+
+    def rhs(self, sched, x, p):
+        return p[:, :1] * x**2 - p[:, 1:] * x
+
+    def rhs_and_jacobians(self, sched, x, p):
+        value = self.rhs(sched, x, p)
+        jx = (2 * p[:, :1] * x - p[:, 1:])[:, :, None]
+        jp = np.stack([x**2, -x], axis=-1)
+        return value, jx, jp
+
+
+def test_generic_system_analytic_solution_and_sensitivity():
+    """x(t) = p2 / (p1 + (p2 − p1) e^{p2 t}); S = ∂x/∂p against the closed form (generic Jacobian path)."""
+    system = Riccati1D()
+    P = np.array([[0.2, 1.0], [0.5, 2.0], [0.0, 0.7]])
+    t = np.linspace(0, 2, 41)
+    sol = integrate(system, P, t, rtol=1e-10, atol=1e-12)
+    p1, p2 = P[:, :1], P[:, 1:]
+    e = np.exp(p2 * t)
+    x = p2 / (p1 + (p2 - p1) * e)
+    dx_dp1 = -p2 * (1 - e) / (p1 + (p2 - p1) * e) ** 2
+    dx_dp2 = ((p1 + (p2 - p1) * e) - p2 * (e + (p2 - p1) * t * e)) / (p1 + (p2 - p1) * e) ** 2
+    np.testing.assert_allclose(sol.x[..., 0], x, rtol=1e-8)
+    np.testing.assert_allclose(sol.S_x[..., 0, 0], dx_dp1, rtol=1e-7, atol=1e-10)
+    np.testing.assert_allclose(sol.S_x[..., 0, 1], dx_dp2, rtol=1e-7, atol=1e-10)
+
+
+def test_a_failing_sample_is_recorded_and_the_others_finish():
+    system = Riccati1D()
+    # p = (2, 1) blows up at t = ln 2 ≈ 0.69; the other two are regular.
+    P = np.array([[0.2, 1.0], [2.0, 1.0], [0.5, 2.0]])
+    t = np.linspace(0, 2, 21)
+    sol = integrate(system, P, t, rtol=1e-8, atol=1e-10)
+    assert sol.status[1] in (Status.NONFINITE, Status.STEP_SIZE_COLLAPSE)
+    assert sol.status[0] == sol.status[2] == Status.SUCCESS
+    reached = t < np.log(2) - 0.05
+    assert np.all(np.isfinite(sol.x[1, reached])) and np.all(np.isnan(sol.x[1, t > np.log(2)]))
+    ok = integrate(system, P[[0, 2]], t, rtol=1e-8, atol=1e-10)
+    # The batch shares its step sizes, so the others' results depend on the failed sample's steps
+    # before it failed — at round-off level (measured 3e-14), far below the tolerance.
+    np.testing.assert_allclose(sol.x[[0, 2]], ok.x, rtol=1e-10)
+
+
+def test_bad_arguments_are_refused(problem):
+    cl = problem.closed_loop
+    with pytest.raises(ValueError, match="t_eval"):
+        integrate(cl, problem.box.nominal, np.array([0.0, 0.2, 0.1]))
+    with pytest.raises(ValueError, match="method"):
+        integrate(cl, problem.box.nominal, problem.t_eval, method="euler")
+    with pytest.raises(ValueError, match="p:"):
+        integrate(cl, np.ones((2, 11)), problem.t_eval)
+
+
+def test_generated_kernels_are_up_to_date():
+    assert codegen.TARGET.read_text() == codegen.generate(), "run: python -m sts_core.codegen"
