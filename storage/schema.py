@@ -1,0 +1,77 @@
+"""The dataset's schema (SPEC section 3): groups, dimensions, coordinates, units and long names.
+
+A public interface: users open each group with ``xarray.open_zarr(path, group=...)``. Angles are
+stored in radians.
+"""
+
+from __future__ import annotations
+
+from sts_core import INPUT_NAMES, INPUT_UNITS, OUTPUT_NAMES, OUTPUT_UNITS, PARAM_NAMES, PARAM_UNITS, STATE_NAMES, STATE_UNITS
+from sts_core.parameters import PARAM_LONG_NAMES
+
+SCHEMA_VERSION = 1
+
+GROUPS = ("reference", "samples", "validation", "corners", "bounds", "falsified")
+
+COORDS = {
+    "time": ("s", "time"),
+    "state": (None, "state component x = [theta1, theta2, theta3, dtheta1, dtheta2, dtheta3]"),
+    "input": (None, "input component u = [tau_h, tau_s, F_x, F_y]"),
+    "output": (None, "output component y = [xCoM, yCoM, dxCoM, dyCoM]"),
+    "param": (None, "parameter p = [m1, m2, m3, I1, I2, I3, l1, l2, l3, lc1, lc2, lc3]"),
+}
+COORD_VALUES = {"state": STATE_NAMES, "input": INPUT_NAMES, "output": OUTPUT_NAMES, "param": PARAM_NAMES}
+COMPONENT_UNITS = {"state": STATE_UNITS, "input": INPUT_UNITS, "output": OUTPUT_UNITS, "param": PARAM_UNITS}
+PARAM_DESCRIPTIONS = dict(zip(PARAM_NAMES, PARAM_LONG_NAMES))
+
+
+def _per_component(units: tuple[str, ...]) -> str:
+    return "per component: " + ", ".join(units)
+
+
+# name: (dims, units, long_name)
+VARIABLES: dict[str, dict[str, tuple[tuple[str, ...], str, str]]] = {
+    "reference": {
+        "x_hat": (("time", "state"), _per_component(STATE_UNITS), "reference state x_hat(t) (eq:MotionPlanning, eq:z2theta)"),
+        "u_hat": (("time", "input"), _per_component(INPUT_UNITS), "reference input u_hat(t) (eq:Allocation)"),
+        "y_hat": (("time", "output"), _per_component(OUTPUT_UNITS), "reference output zeta(x_hat(t), p_hat) (eq:zeta)"),
+        "K_lqr": (("time", "input", "state"), "input units per state units", "finite-horizon LQR gain K_LQR(t) (eq:LQRgain)"),
+        "p_hat": (("param",), _per_component(PARAM_UNITS), "nominal parameters p_hat"),
+        "p_lower": (("param",), _per_component(PARAM_UNITS), "lower corner of the parameter box (Table 1)"),
+        "p_upper": (("param",), _per_component(PARAM_UNITS), "upper corner of the parameter box (Table 1)"),
+    },
+    "samples": {
+        "p": (("sample", "param"), _per_component(PARAM_UNITS), "parameter samples P_b (Latin hypercube)"),
+        "x": (("sample", "time", "state"), _per_component(STATE_UNITS), "closed-loop state Phi^x(t; p) (eq:Nonlinear)"),
+        "S_x": (("sample", "time", "state", "param"), "state units per parameter units", "state sensitivity S^x(t; p) (eq:sensitivity system)"),
+        "status": (("sample",), "1", "integration status: 0 success, 1 non-finite, 2 step-size collapse, 3 max steps"),
+        "chunk_complete": (("chunk",), "1", "1 once the chunk's data is written (written after the data)"),
+    },
+    "validation": {
+        "p": (("sample", "param"), _per_component(PARAM_UNITS), "validation parameters P_s (a different Latin hypercube)"),
+        "x": (("sample", "time", "state"), _per_component(STATE_UNITS), "closed-loop state"),
+        "y": (("sample", "time", "output"), _per_component(OUTPUT_UNITS), "output zeta(x, p)"),
+        "u": (("sample", "time", "input"), _per_component(INPUT_UNITS), "input K(t, x, p) (eq:feedback controller)"),
+        "status": (("sample",), "1", "integration status (as in samples)"),
+        "chunk_complete": (("chunk",), "1", "1 once the chunk's data is written"),
+    },
+}
+VARIABLES["corners"] = {k: (d, u, n.replace("validation parameters P_s (a different Latin hypercube)", "the 2^12 corners of the parameter box"))
+                        for k, (d, u, n) in VARIABLES["validation"].items()}
+
+
+def bounds_variables() -> dict[str, tuple[tuple[str, ...], str, str]]:
+    """Variables of the ``bounds`` group (and of ``falsified``, after falsification widened S^x)."""
+    out = {}
+    for sym, comp in (("x", "state"), ("y", "output"), ("u", "input")):
+        units = _per_component(COMPONENT_UNITS[comp])
+        for side in ("lower", "upper"):
+            out[f"S_{sym}_{side}"] = ((("time", comp, "param")), f"{comp} units per parameter units",
+                                      f"sampled {side} bound of S^{sym} (eq:SamplingApproach)")
+            out[f"{sym}_{side}"] = (("time", comp), units, f"{side} over-approximation r^{sym} (Proposition 1)")
+        out[f"{sym}_tight"] = (("time",), "1", f"1 where all compensations d are 0 for {sym} (Proposition 1: tight)")
+    return out
+
+
+VARIABLES["bounds"] = bounds_variables()
+VARIABLES["falsified"] = bounds_variables()

@@ -1,0 +1,234 @@
+"""The on-disk dataset: a Zarr v3 store of xarray groups (SPEC section 3), created as a template
+before any compute, written chunk by chunk into regions, with a completion record per chunk.
+
+Every Zarr call of the project is in this package. Rules it keeps:
+- the root attributes hold the full configuration (JSON) and its hash; a store made with another
+  configuration is refused with the keys that differ, never overwritten or mixed;
+- a chunk counts as done only through its completion record, written after its data (Zarr
+  omits chunks that hold only the fill value, so files say nothing about completeness);
+- sample chunks of every array are aligned with the task chunks, so concurrent writers never share
+  a Zarr chunk; the completion record has one Zarr chunk per task chunk.
+"""
+
+from __future__ import annotations
+
+import json
+import shutil
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Iterable
+
+import dask.array as da
+import numpy as np
+import xarray as xr
+import zarr
+
+from .schema import COORD_VALUES, COORDS, SCHEMA_VERSION, VARIABLES
+
+_ZARR = dict(zarr_format=3, consolidated=False)
+
+
+class StoreError(RuntimeError):
+    """The store cannot be used as asked (another configuration, incomplete, damaged)."""
+
+
+class StoreMismatch(StoreError):
+    """The store was made with another configuration."""
+
+
+def _flatten(d: dict, prefix: str = "") -> dict[str, object]:
+    out = {}
+    for k, v in d.items():
+        if isinstance(v, dict):
+            out.update(_flatten(v, f"{prefix}{k}."))
+        else:
+            out[f"{prefix}{k}"] = v
+    return out
+
+
+def config_differences(stored: dict, wanted: dict) -> list[str]:
+    a, b = _flatten(stored), _flatten(wanted)
+    return [f"{k}: stored {a.get(k, '<absent>')!r}, requested {b.get(k, '<absent>')!r}"
+            for k in sorted(set(a) | set(b)) if a.get(k) != b.get(k)]
+
+
+def _coords(dims: Iterable[str], time: np.ndarray) -> dict[str, xr.DataArray]:
+    out = {}
+    for dim in dims:
+        if dim == "time":
+            out["time"] = xr.DataArray(time, dims="time", attrs={"units": "s", "long_name": "time"})
+        elif dim in COORD_VALUES:
+            out[dim] = xr.DataArray(np.array(COORD_VALUES[dim], dtype=object), dims=dim,
+                                    attrs={"long_name": COORDS[dim][1]})
+    return out
+
+
+def make_dataset(group: str, data: dict[str, np.ndarray], time: np.ndarray) -> xr.Dataset:
+    """An xarray Dataset of ``group`` with the schema's dims, coordinates, units and long names."""
+    variables = {}
+    for name, values in data.items():
+        dims, units, long_name = VARIABLES[group][name]
+        variables[name] = xr.Variable(dims, values, attrs={"units": units, "long_name": long_name})
+    ds = xr.Dataset(variables)
+    return ds.assign_coords(_coords(ds.dims, time))
+
+
+@dataclass(frozen=True)
+class Store:
+    """A store at ``path`` bound to one configuration (its canonical JSON and hash)."""
+
+    path: Path
+    config: dict
+    config_hash: str
+
+    # --- creation and opening -------------------------------------------------------------
+    @classmethod
+    def open_or_create(cls, path: str | Path, config: dict, config_hash: str, version: str) -> "Store":
+        """Open the store at ``path`` for this configuration, or create it; refuse another's."""
+        path = Path(path)
+        if path.exists():
+            try:
+                root = zarr.open_group(path, mode="r")
+                attrs = dict(root.attrs)
+            except Exception as exc:  # not a Zarr store at all
+                raise StoreError(f"{path}: exists and is not an sts-reach store ({exc})") from None
+            if "config" not in attrs:
+                raise StoreError(f"{path}: exists and is not an sts-reach store (no configuration in its attributes)")
+            if attrs.get("config_hash") != config_hash:
+                diff = config_differences(json.loads(attrs["config"]), config)
+                raise StoreMismatch(
+                    f"{path} was made with another configuration (hash {attrs.get('config_hash')}, requested "
+                    f"{config_hash}); it is left untouched. Differences:\n  " + "\n  ".join(diff)
+                    + "\nUse another --store path, or the store's own configuration.")
+            return cls(path, config, config_hash)
+        root = zarr.open_group(path, mode="w-", zarr_format=3)
+        root.attrs.update({"config": json.dumps(config, sort_keys=True), "config_hash": config_hash,
+                           "sts_reach_version": version, "schema_version": SCHEMA_VERSION,
+                           "title": "sts-reach: sensitivity-based reachability of the sit-to-stand movement"})
+        return cls(path, config, config_hash)
+
+    def _group_exists(self, group: str) -> bool:
+        return (self.path / group / "zarr.json").exists()
+
+    # --- small, eagerly written groups ----------------------------------------------------
+    def write_group(self, group: str, ds: xr.Dataset, attrs: dict | None = None) -> None:
+        """Write a small group whole (``reference``, ``bounds``, ``falsified``), replacing it.
+
+        These groups are deterministic functions of the configuration and of complete sample
+        groups, so rewriting them is safe; they are written to a temporary group and renamed, so a
+        crash never leaves half a group behind under the real name.
+        """
+        ds = ds.copy()
+        ds.attrs.update(attrs or {})
+        tmp = f"{group}.partial"
+        shutil.rmtree(self.path / tmp, ignore_errors=True)
+        ds.to_zarr(self.path, group=tmp, mode="w", **_ZARR)
+        shutil.rmtree(self.path / group, ignore_errors=True)
+        (self.path / tmp).rename(self.path / group)
+
+    def has_group(self, group: str) -> bool:
+        return self._group_exists(group)
+
+    # --- chunked sample groups ------------------------------------------------------------
+    def init_sample_group(self, group: str, p: np.ndarray, time: np.ndarray, chunk_size: int,
+                          variables: dict[str, tuple[int, ...]]) -> None:
+        """Create the template of a sample group (metadata, ``p``, coordinates) before any compute.
+
+        ``variables`` maps each chunked variable to its shape after the sample axis. If the group
+        exists, its ``p`` must equal the given one exactly (it is a function of the configuration).
+        """
+        n = len(p)
+        n_chunks = -(-n // chunk_size)
+        if self._group_exists(group):
+            existing = self.open(group)
+            if existing.sizes.get("sample") != n or not np.array_equal(existing["p"].values, p):
+                raise StoreError(f"{self.path}/{group}: its parameter samples differ from this configuration's")
+            return
+        data = {"p": p}
+        for name, shape in variables.items():
+            data[name] = da.full((n,) + shape, np.nan, chunks=(chunk_size,) + shape)
+        data["status"] = da.full((n,), -1, chunks=chunk_size, dtype="i1")
+        data["chunk_complete"] = da.zeros((n_chunks,), chunks=1, dtype="i1")
+        ds = make_dataset(group, data, time)
+        ds.attrs.update({"chunk_size": chunk_size, "n_chunks": n_chunks})
+        ds["chunk_complete"].encoding["fill_value"] = 0
+        ds["status"].encoding["fill_value"] = -1
+        ds.to_zarr(self.path, group=group, compute=False, mode="w-", **_ZARR)
+
+    def chunk_slice(self, group: str, chunk: int) -> slice:
+        attrs = self.group_attrs(group)
+        size, n = attrs["chunk_size"], self.open(group).sizes["sample"]
+        return slice(chunk * size, min((chunk + 1) * size, n))
+
+    def write_chunk(self, group: str, chunk: int, data: dict[str, np.ndarray]) -> None:
+        """Write one chunk's data into its region, then (only then) its completion record."""
+        region = self.chunk_slice(group, chunk)
+        part = xr.Dataset({name: (VARIABLES[group][name][0], values) for name, values in data.items()})
+        part.to_zarr(self.path, group=group, region={"sample": region}, **_ZARR)
+        _after_chunk_data_hook(self, group, chunk)
+        done = xr.Dataset({"chunk_complete": (("chunk",), np.ones(1, dtype="i1"))})
+        done.to_zarr(self.path, group=group, region={"chunk": slice(chunk, chunk + 1)}, **_ZARR)
+
+    def group_attrs(self, group: str) -> dict:
+        return dict(zarr.open_group(self.path / group, mode="r").attrs)
+
+    def completed(self, group: str) -> np.ndarray:
+        """The completion record of ``group`` as a boolean array over its chunks."""
+        arr = zarr.open_array(self.path / group / "chunk_complete", mode="r")
+        return np.asarray(arr[:]) == 1
+
+    def missing_chunks(self, group: str) -> list[int]:
+        """Chunks without a completion record, or whose data on disk is missing or unreadable."""
+        done = self.completed(group)
+        missing = set(np.flatnonzero(~done).tolist())
+        missing |= set(self.damaged_chunks(group, np.flatnonzero(done)))
+        return sorted(missing)
+
+    def damaged_chunks(self, group: str, chunks: Iterable[int]) -> list[int]:
+        """Chunks marked complete whose data cannot be read back whole (deleted or truncated files)."""
+        bad = []
+        g = zarr.open_group(self.path / group, mode="r")
+        names = [k for k in g.array_keys() if "sample" in VARIABLES[group].get(k, ((),))[0] and k != "p"]
+        for c in chunks:
+            region = self.chunk_slice(group, int(c))
+            for name in names:
+                try:
+                    values = g[name][region]
+                except Exception:
+                    bad.append(int(c))
+                    break
+                if name == "status" and np.any(values < 0):
+                    bad.append(int(c))
+                    break
+                if name != "status" and np.issubdtype(values.dtype, np.floating):
+                    st = g["status"][region]
+                    if np.any(np.isnan(values[st == 0])):
+                        bad.append(int(c))
+                        break
+        return bad
+
+    def invalidate_chunks(self, group: str, chunks: Iterable[int]) -> None:
+        """Clear the completion record of chunks found damaged, so that they are recomputed."""
+        for c in chunks:
+            xr.Dataset({"chunk_complete": (("chunk",), np.zeros(1, dtype="i1"))}).to_zarr(
+                self.path, group=group, region={"chunk": slice(int(c), int(c) + 1)}, **_ZARR)
+
+    def open(self, group: str) -> xr.Dataset:
+        """The group as a lazy, dask-backed xarray Dataset."""
+        return xr.open_zarr(self.path, group=group, **{"consolidated": False})
+
+    def open_complete(self, group: str) -> xr.Dataset:
+        """The group, refusing an incomplete one rather than narrowing results over missing chunks."""
+        missing = self.missing_chunks(group)
+        if missing:
+            raise StoreError(f"{self.path}/{group}: {len(missing)} chunk(s) not complete ({missing[:10]}…); "
+                             "run `sts-reach run` again to compute them")
+        return self.open(group)
+
+
+def _after_chunk_data_hook(store: Store, group: str, chunk: int) -> None:
+    """Test hook between a chunk's data and its completion record (see tests of fault handling)."""
+    import os
+
+    if os.environ.get("STS_REACH_DIE_AFTER_CHUNK_DATA") == f"{group}:{chunk}":
+        os._exit(99)

@@ -1,0 +1,131 @@
+"""The paper's headline results next to ours (numerical application of the paper).
+
+Each row: the claim, the paper's value as printed, ours, and whether ours agrees. The criterion is
+stated in every row: a printed value like "±5 cm" is read at the precision it was printed (agreement
+when ours lies within half a unit of its last significant digit: 4.5–5.5 cm; "±40 N·m": 35–45), and
+sign claims ("never positive") are checked exactly. A row that does not hold needs an explanation,
+not a silent tolerance.
+"""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass
+from decimal import Decimal
+from typing import Any, Mapping, Sequence
+
+import numpy as np
+
+# Component order of sts_core.model: x = [θ1, θ2, θ3, θ̇1, θ̇2, θ̇3], y = [xCoM, yCoM, ẋCoM, ẏCoM],
+# u = [τh, τs, Fx, Fy].
+
+
+@dataclass(frozen=True)
+class Claim:
+    claim: str
+    paper: str
+    ours: float | tuple[float, ...]
+    ours_text: str
+    holds: bool
+    criterion: str
+
+    def to_dict(self) -> dict[str, Any]:
+        d = asdict(self)
+        d["ours"] = list(self.ours) if isinstance(self.ours, tuple) else self.ours
+        return d
+
+
+def _half_unit(printed: str) -> float:
+    """Half a unit of the last significant digit of a printed number: '5' → 0.5, '40' → 5, '0.13' → 0.005."""
+    dec = Decimal(printed).normalize()
+    return 0.5 * float(Decimal(1).scaleb(dec.as_tuple().exponent))
+
+
+def _agrees(ours: float, printed: str) -> bool:
+    return abs(ours - float(printed)) <= _half_unit(printed) * (1 + 1e-12)
+
+
+def _max_deviation(lower: np.ndarray, upper: np.ndarray, ref: np.ndarray) -> float:
+    return float(np.max(np.maximum(upper - ref, ref - lower)))
+
+
+def headline_claims(
+    t: np.ndarray,
+    x_lower: np.ndarray, x_upper: np.ndarray,
+    y_lower: np.ndarray, y_upper: np.ndarray,
+    u_lower: np.ndarray, u_upper: np.ndarray,
+    x_hat: np.ndarray, y_hat: np.ndarray, u_hat: np.ndarray,
+    containment: Mapping[str, Any] | None = None,
+    t_mid: float = 1.75,
+) -> list[Claim]:
+    """The headline rows from the over-approximations (x in rad, (T, 6); y (T, 4); u (T, 4)) and the
+    references x̂, ŷ = ζ(x̂, p̂), û on the time grid ``t`` (T,).
+
+    ``containment`` maps "x", "y", "u" to :class:`sts_core.validation.Containment` results (or to a
+    fraction inside in [0, 1]); rows for the missing ones are left out.
+    """
+    t = np.asarray(t, dtype=float)
+    arrs = [np.asarray(a, dtype=float) for a in (x_lower, x_upper, y_lower, y_upper, u_lower, u_upper, x_hat, y_hat, u_hat)]
+    x_lower, x_upper, y_lower, y_upper, u_lower, u_upper, x_hat, y_hat, u_hat = arrs
+    T = t.size
+    for name, a, n in (("x_lower", x_lower, 6), ("x_upper", x_upper, 6), ("x_hat", x_hat, 6),
+                       ("y_lower", y_lower, 4), ("y_upper", y_upper, 4), ("y_hat", y_hat, 4),
+                       ("u_lower", u_lower, 4), ("u_upper", u_upper, 4), ("u_hat", u_hat, 4)):
+        if a.shape != (T, n):
+            raise ValueError(f"{name}: expected shape ({T}, {n}), got {a.shape}")
+    rows: list[Claim] = []
+
+    x0, y0 = float(y_hat[0, 0]), float(y_hat[0, 1])
+    rows.append(Claim("initial CoM (xCoM, yCoM) of the reference [m]", "(0.309, 0.6678)", (x0, y0),
+                      f"({x0:.4f}, {y0:.5f})", _agrees(x0, "0.309") and _agrees(y0, "0.6678"),
+                      "each coordinate within half a unit of the printed last digit"))
+
+    dev = float(np.rad2deg(max(abs(x_lower[-1, 0] - np.pi / 2), abs(x_upper[-1, 0] - np.pi / 2))))
+    rows.append(Claim("θ1(tf) bounds within ±0.5° of vertical (90°) [deg]", "±0.5", dev, f"±{dev:.3f}",
+                      dev <= 0.5, "max |bound − 90°| at tf ≤ 0.5°"))
+
+    th2 = float(np.rad2deg(np.max(x_upper[:, 1])))
+    rows.append(Claim("θ2 bounds never positive: max of the upper bound [deg]", "≤ 0", th2, f"{th2:.3f}",
+                      th2 <= 0.0, "max_t r̄_θ2(t) ≤ 0"))
+    th3 = float(np.rad2deg(np.min(x_lower[:, 2])))
+    rows.append(Claim("θ3 bounds never negative: min of the lower bound [deg]", "≥ 0", th3, f"{th3:.3f}",
+                      th3 >= 0.0, "min_t r̲_θ3(t) ≥ 0"))
+
+    for label, k, scale, unit, printed in (("yCoM", 1, 100.0, "cm", "5"), ("ẏCoM", 3, 100.0, "cm/s", "2")):
+        v = _max_deviation(y_lower[:, k], y_upper[:, k], y_hat[:, k]) * scale
+        rows.append(Claim(f"{label} bounds up to ±{printed} {unit} from the reference [{unit}]", f"±{printed}", v,
+                          f"±{v:.2f}", _agrees(v, printed),
+                          f"max_t deviation of the bounds from the reference within ±{_half_unit(printed):g} {unit} "
+                          f"of {printed}"))
+
+    i_mid = int(np.argmin(np.abs(t - t_mid)))
+    vx, vy = float(y_hat[i_mid, 2]), float(y_hat[i_mid, 3])
+    rows.append(Claim(f"CoM velocity reference at t = {t[i_mid]:g} s [m/s]", "(-0.13, 0.13)", (vx, vy),
+                      f"({vx:.4f}, {vy:.4f})", _agrees(vx, "-0.13") and _agrees(vy, "0.13"),
+                      "each component within ±0.005 m/s of the printed value"))
+
+    for label, k, unit, printed in (("τs", 1, "N·m", "40"), ("Fx", 2, "N", "10"), ("Fy", 3, "N", "13")):
+        v = _max_deviation(u_lower[:, k], u_upper[:, k], u_hat[:, k])
+        rows.append(Claim(f"{label} bounds up to ±{printed} {unit} from û [{unit}]", f"±{printed}", v, f"±{v:.2f}",
+                          _agrees(v, printed),
+                          f"max_t deviation of the bounds from û within ±{_half_unit(printed):g} {unit} of {printed}"))
+
+    for name in ("x", "y", "u"):
+        if containment is None or name not in containment:
+            continue
+        c = containment[name]
+        frac = float(c) if np.isscalar(c) else float(c.fraction_inside)
+        extra = ""
+        if not np.isscalar(c):
+            extra = f" ({c.n_outside} of {c.n_points} points outside, {c.n_failed} failed samples)"
+        rows.append(Claim(f"every validation trajectory inside its {name} bounds [% of points inside]", "100",
+                          100.0 * frac, f"{100.0 * frac:.4f}{extra}",
+                          frac == 1.0 and (np.isscalar(c) or c.n_failed == 0),
+                          "every (sample, time, component) point inside [r̲, r̄], and no failed sample"))
+    return rows
+
+
+def claims_table(rows: Sequence[Claim]) -> str:
+    """Markdown table of :func:`headline_claims` rows."""
+    lines = ["| claim | paper | ours | holds |", "|---|---|---|---|"]
+    lines += [f"| {r.claim} | {r.paper} | {r.ours_text} | {'yes' if r.holds else 'no'} |" for r in rows]
+    return "\n".join(lines)

@@ -1,0 +1,136 @@
+"""The ``sts-reach`` command line: run, status, report, bench (SPEC section 4)."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+from pathlib import Path
+
+DEFAULT_STORE = "sts-reach.zarr"
+
+
+def _executor(args):
+    """A LocalCluster on 127.0.0.1 sized to the machine (or --workers), or --scheduler ADDRESS."""
+    from distributed import Client, LocalCluster
+
+    from .executors import DaskExecutor
+
+    if args.scheduler:
+        client = Client(args.scheduler)
+        cluster = None
+    else:
+        workers = args.workers or os.cpu_count() or 1
+        cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True, host="127.0.0.1",
+                               dashboard_address="127.0.0.1:0", env={"NUMBA_NUM_THREADS": "1"})
+        client = Client(cluster)
+    print(f"dask: {len(client.scheduler_info()['workers'])} worker(s) at {client.scheduler.address}; "
+          f"dashboard {client.dashboard_link}", file=sys.stderr)
+    return DaskExecutor(client), client, cluster
+
+
+def cmd_run(args) -> int:
+    from .config import ConfigError, RunConfig
+    from .pipeline import run_analysis
+    from storage.store import StoreError
+
+    try:
+        config = RunConfig.from_file(args.config, **{"sampling.samples": args.samples,
+                                                     "sampling.validation_samples": args.validation_samples})
+    except ConfigError as exc:
+        print(f"sts-reach: configuration error: {exc}", file=sys.stderr)
+        return 2
+    executor, client, cluster = _executor(args) if not args.serial else (_serial(), None, None)
+    try:
+        record = run_analysis(config, args.store, executor, log=lambda m: print(m, file=sys.stderr))
+    except StoreError as exc:
+        print(f"sts-reach: {exc}", file=sys.stderr)
+        return 3
+    finally:
+        if client is not None:
+            client.close()
+        if cluster is not None:
+            cluster.close()
+    print(json.dumps({"store": str(args.store), "timings_s": record.timings, "vertices": record.vertices,
+                      "failed_samples": record.failed_samples,
+                      "computed_chunks": {g: len(c) for g, c in record.computed_chunks.items()}}, indent=2))
+    if not args.no_report:
+        return cmd_report(argparse.Namespace(store=args.store, out=args.out))
+    return 0
+
+
+def _serial():
+    from .executors import SerialExecutor
+
+    return SerialExecutor()
+
+
+def cmd_status(args) -> int:
+    from .status import store_status
+
+    try:
+        status = store_status(args.store)
+    except FileNotFoundError as exc:
+        print(f"sts-reach: {exc}", file=sys.stderr)
+        return 2
+    print(json.dumps(status, indent=2))
+    return 0 if status["complete"] else 1
+
+
+def cmd_report(args) -> int:
+    from .reporting import report_from_store
+
+    try:
+        files = report_from_store(args.store, Path(args.out))
+    except FileNotFoundError as exc:
+        print(f"sts-reach: {exc}", file=sys.stderr)
+        return 2
+    print(f"report: {len(files)} files in {args.out}", file=sys.stderr)
+    return 0
+
+
+def cmd_bench(args) -> int:
+    from .bench import run_bench
+
+    print(json.dumps(run_bench(samples=args.samples, workers=args.workers), indent=2))
+    return 0
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(prog="sts-reach", description=__doc__)
+    sub = parser.add_subparsers(dest="command", required=True)
+
+    run = sub.add_parser("run", help="the paper's analysis (or --config FILE) into a store; resumes")
+    run.add_argument("--config", help="TOML configuration (defaults: the paper's)")
+    run.add_argument("--store", default=DEFAULT_STORE, help=f"Zarr store path (default ./{DEFAULT_STORE})")
+    run.add_argument("--samples", type=int, help="number of P_b samples (sampling.samples)")
+    run.add_argument("--validation-samples", type=int, help="number of P_s samples (sampling.validation_samples)")
+    where = run.add_mutually_exclusive_group()
+    where.add_argument("--scheduler", help="address of an existing Dask scheduler, e.g. tcp://host:8786")
+    where.add_argument("--workers", type=int, help="workers of the local cluster (default: one per core)")
+    where.add_argument("--serial", action="store_true", help="no Dask: every task in this process")
+    run.add_argument("--out", default="sts-reach-report", help="report folder (default ./sts-reach-report)")
+    run.add_argument("--no-report", action="store_true", help="do not write the report")
+    run.set_defaults(func=cmd_run)
+
+    status = sub.add_parser("status", help="what is done and what is missing in a store")
+    status.add_argument("--store", default=DEFAULT_STORE)
+    status.set_defaults(func=cmd_status)
+
+    report = sub.add_parser("report", help="figures (PNG) and summary.json/summary.md from a store")
+    report.add_argument("--store", default=DEFAULT_STORE)
+    report.add_argument("--out", default="sts-reach-report")
+    report.set_defaults(func=cmd_report)
+
+    bench = sub.add_parser("bench", help="the benchmark, as JSON")
+    bench.add_argument("--samples", type=int, default=500)
+    bench.add_argument("--workers", type=int, default=None)
+    bench.set_defaults(func=cmd_bench)
+
+    args = parser.parse_args(argv)
+    return args.func(args)
+
+
+if __name__ == "__main__":
+    sys.exit(main())

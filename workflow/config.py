@@ -1,0 +1,206 @@
+"""Run configuration: a TOML file whose defaults are the paper's (``workflow/data/paper.toml``).
+
+Parsed as data (tomllib), validated whole before any work starts: unknown keys and bad values are
+errors naming the key. The canonical JSON of the configuration and its hash go into the store.
+"""
+
+from __future__ import annotations
+
+import copy
+import hashlib
+import json
+import tomllib
+from dataclasses import dataclass
+from functools import cached_property
+from importlib import resources
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from sts_core import ParameterBox, STSProblem, paper_box
+
+DEFAULTS_FILE = "data/paper.toml"
+
+
+class ConfigError(ValueError):
+    """A configuration key is unknown or its value is bad."""
+
+
+def _defaults() -> dict[str, Any]:
+    with resources.files("workflow").joinpath(DEFAULTS_FILE).open("rb") as fh:
+        return tomllib.load(fh)
+
+
+_OPTIONAL = {("parameters", "nominal"), ("parameters", "lower"), ("parameters", "upper"),
+             ("lqr", "Q"), ("lqr", "R"), ("lqr", "S")}
+
+
+def _merge(defaults: dict, user: dict, where: str = "") -> dict:
+    out = copy.deepcopy(defaults)
+    for key, value in user.items():
+        name = f"{where}{key}"
+        section = where.rstrip(".")
+        if isinstance(defaults.get(key), dict):
+            if not isinstance(value, dict):
+                raise ConfigError(f"{name}: expected a [{name}] table, got {value!r}")
+            out[key] = _merge(defaults[key], value, f"{name}.")
+        elif key in defaults or (section, key) in _OPTIONAL:
+            out[key] = value
+        else:
+            known = sorted(set(defaults) | {k for s, k in _OPTIONAL if s == section})
+            raise ConfigError(f"{name}: unknown key (known here: {', '.join(known)})")
+    return out
+
+
+def _number(cfg: dict, section: str, key: str, *, positive: bool = False, integer: bool = False,
+            minimum: float | None = None) -> float:
+    value = cfg[section][key]
+    name = f"{section}.{key}"
+    if isinstance(value, bool) or not isinstance(value, (int, float)):
+        raise ConfigError(f"{name}: expected a number, got {value!r}")
+    if not np.isfinite(value):
+        raise ConfigError(f"{name}: must be finite, got {value!r}")
+    if integer and int(value) != value:
+        raise ConfigError(f"{name}: expected a whole number, got {value!r}")
+    if positive and value <= 0:
+        raise ConfigError(f"{name}: must be positive, got {value!r}")
+    if minimum is not None and value < minimum:
+        raise ConfigError(f"{name}: must be at least {minimum}, got {value!r}")
+    return int(value) if integer else float(value)
+
+
+def _vector(cfg: dict, section: str, key: str, n: int) -> list[float]:
+    value = cfg[section][key]
+    name = f"{section}.{key}"
+    if not isinstance(value, list) or len(value) != n or not all(
+            isinstance(v, (int, float)) and not isinstance(v, bool) for v in value):
+        raise ConfigError(f"{name}: expected a list of {n} numbers, got {value!r}")
+    return [float(v) for v in value]
+
+
+def _bool(cfg: dict, section: str, key: str) -> bool:
+    value = cfg[section][key]
+    if not isinstance(value, bool):
+        raise ConfigError(f"{section}.{key}: expected true or false, got {value!r}")
+    return value
+
+
+@dataclass(frozen=True, eq=False)
+class RunConfig:
+    """A validated run configuration. ``data`` is the complete, canonical dictionary."""
+
+    data: dict
+
+    @classmethod
+    def from_dict(cls, user: dict | None = None, **overrides: Any) -> "RunConfig":
+        cfg = _merge(_defaults(), user or {})
+        for dotted, value in overrides.items():
+            if value is None:
+                continue
+            section, key = dotted.split(".")
+            cfg = _merge(cfg, {section: {key: value}})
+        return cls(_validate(cfg))
+
+    @classmethod
+    def from_file(cls, path: str | Path | None = None, **overrides: Any) -> "RunConfig":
+        if path is None:
+            return cls.from_dict(None, **overrides)
+        try:
+            with open(path, "rb") as fh:
+                user = tomllib.load(fh)
+        except tomllib.TOMLDecodeError as exc:
+            raise ConfigError(f"{path}: not valid TOML ({exc})") from None
+        except OSError as exc:
+            raise ConfigError(f"{path}: cannot read the configuration ({exc.strerror})") from None
+        return cls.from_dict(user, **overrides)
+
+    def to_json(self) -> str:
+        return json.dumps(self.data, sort_keys=True, separators=(",", ":"))
+
+    @property
+    def hash(self) -> str:
+        return hashlib.sha256(self.to_json().encode()).hexdigest()[:16]
+
+    def __getitem__(self, section: str) -> dict:
+        return self.data[section]
+
+    @cached_property
+    def problem(self) -> STSProblem:
+        return problem_from_config(self.data)
+
+    @property
+    def box(self) -> ParameterBox:
+        return self.problem.box
+
+
+def _box(cfg: dict) -> ParameterBox:
+    par = cfg["parameters"]
+    explicit = [k for k in ("nominal", "lower", "upper") if k in par]
+    if explicit and len(explicit) != 3:
+        raise ConfigError(f"parameters: give all of nominal, lower and upper, or none (got {', '.join(explicit)})")
+    try:
+        if explicit:
+            return ParameterBox(*(_vector(cfg, "parameters", k, 12) for k in ("nominal", "lower", "upper")))
+        if par["precision"] not in ("full", "printed"):
+            raise ConfigError(f"parameters.precision: expected \"full\" or \"printed\", got {par['precision']!r}")
+        return paper_box(par["precision"])
+    except ConfigError:
+        raise
+    except ValueError as exc:
+        raise ConfigError(f"parameters.{exc}") from None
+
+
+def problem_from_config(cfg: dict) -> STSProblem:
+    box = _box(cfg)
+    m, lqr, integ = cfg["motion"], cfg["lqr"], cfg["integration"]
+    weights = {}
+    for key in ("Q", "R", "S"):
+        if key in lqr:
+            value = lqr[key]
+            try:
+                weights[key] = np.asarray(value, dtype=float)
+            except (TypeError, ValueError):
+                raise ConfigError(f"lqr.{key}: not a numeric vector or matrix: {value!r}") from None
+    try:
+        return STSProblem(
+            box=box,
+            theta0_deg=tuple(_vector(cfg, "motion", "theta0_deg", 3)),
+            final_theta2_deg=_number(cfg, "motion", "final_theta2_deg"),
+            final_com=tuple(_vector(cfg, "motion", "final_com", 2)),
+            tf=_number(cfg, "motion", "tf", positive=True),
+            dt=_number(cfg, "motion", "dt", positive=True),
+            input_weights=tuple(_vector(cfg, "lqr", "input_weights", 4)),
+            rtol=_number(cfg, "integration", "rtol", positive=True),
+            atol=_number(cfg, "integration", "atol", positive=True),
+            **weights,
+        )
+    except ConfigError:
+        raise
+    except ValueError as exc:
+        text = str(exc)
+        section = {"Q": "lqr", "R": "lqr", "S": "lqr", "input_weights": "lqr", "rtol": "integration",
+                   "atol": "integration"}.get(text.split(":")[0].split("[")[0], "motion")
+        raise ConfigError(f"{section}.{text}") from None
+
+
+def _validate(cfg: dict) -> dict:
+    s = cfg["sampling"]
+    _number(cfg, "sampling", "samples", integer=True, minimum=2)
+    _number(cfg, "sampling", "validation_samples", integer=True, minimum=0)
+    _number(cfg, "sampling", "chunk_size", integer=True, minimum=1)
+    _number(cfg, "sampling", "simulation_chunk_size", integer=True, minimum=1)
+    for key in ("seed", "validation_seed"):
+        _number(cfg, "sampling", key, integer=True, minimum=0)
+    if s["seed"] == s["validation_seed"]:
+        raise ConfigError("sampling.validation_seed: must differ from sampling.seed (P_s must be a different hypercube)")
+    _bool(cfg, "sampling", "corners")
+    f = cfg["falsification"]
+    _bool(cfg, "falsification", "enabled")
+    for key in ("starts", "max_rounds", "max_iterations"):
+        _number(cfg, "falsification", key, integer=True, minimum=1)
+    _number(cfg, "falsification", "seed", integer=True, minimum=0)
+    if cfg["integration"]["method"] not in ("dop853", "dopri5"):
+        raise ConfigError(f"integration.method: expected \"dop853\" or \"dopri5\", got {cfg['integration']['method']!r}")
+    problem_from_config(cfg)  # every model-side check, naming its key
+    return cfg

@@ -1,0 +1,192 @@
+"""The whole analysis as a plan of tasks over chunks (SPEC section 2):
+
+sample chunks (integration with sensitivities) and validation chunks → the store → lazy sampled
+bounds (xarray on the dask-backed store) → distinct vertices → vertex simulations → Proposition 1
+for x, y and u → falsification starts → widened bounds → containment → the ``bounds`` and
+``falsified`` groups. Re-running recomputes only what the store lacks; results are identical.
+"""
+
+from __future__ import annotations
+
+import json
+import time
+import warnings
+from dataclasses import dataclass, field
+from importlib.metadata import PackageNotFoundError, version
+from pathlib import Path
+
+import numpy as np
+import xarray as xr
+
+from sts_core import latin_hypercube, output_sensitivity, zeta
+from sts_core.bounds import sampled_bounds
+from sts_core.overapprox import OverApproximation, over_approximate
+from storage.store import Store, make_dataset
+
+from .config import RunConfig
+from .tasks import outputs_and_inputs, run_chunk, simulate_vertices
+
+SYSTEMS = (("x", "state", slice(0, 6)), ("y", "output", slice(6, 10)), ("u", "input", slice(10, 14)))
+VERTEX_CHUNK = 256
+
+
+def package_version() -> str:
+    try:
+        return version("sts-reach")
+    except PackageNotFoundError:
+        return "unknown"
+
+
+@dataclass
+class RunRecord:
+    """What a run did: wall time per phase, tasks computed, failures, vertex counts."""
+
+    timings: dict[str, float] = field(default_factory=dict)
+    computed_chunks: dict[str, list[int]] = field(default_factory=dict)
+    failed_samples: int = 0
+    vertices: dict[str, int] = field(default_factory=dict)
+    falsification: dict | None = None
+
+    def phase(self, name: str, start: float) -> None:
+        self.timings[name] = round(time.perf_counter() - start, 3)
+
+
+def open_store(config: RunConfig, store_path: str | Path) -> Store:
+    return Store.open_or_create(store_path, config.data, config.hash, package_version())
+
+
+def prepare_store(config: RunConfig, store: Store) -> None:
+    """The reference group and the templates of every sample group, before any compute."""
+    pr = config.problem
+    t = pr.t_eval
+    s = config["sampling"]
+    if not store.has_group("reference"):
+        x_hat, u_hat, K = pr.closed_loop.schedule(t)
+        store.write_group("reference", make_dataset("reference", {
+            "x_hat": x_hat, "u_hat": u_hat, "y_hat": zeta(x_hat, pr.box.nominal), "K_lqr": K,
+            "p_hat": pr.box.nominal, "p_lower": pr.box.lower, "p_upper": pr.box.upper}, t))
+    T = len(t)
+    store.init_sample_group("samples", latin_hypercube(pr.box, s["samples"], s["seed"]), t, s["chunk_size"],
+                            {"x": (T, 6), "S_x": (T, 6, 12)})
+    sim = {"x": (T, 6), "y": (T, 4), "u": (T, 4)}
+    if s["validation_samples"]:
+        store.init_sample_group("validation", latin_hypercube(pr.box, s["validation_samples"], s["validation_seed"]),
+                                t, s["simulation_chunk_size"], sim)
+    if s["corners"]:
+        store.init_sample_group("corners", pr.box.corners(), t, s["simulation_chunk_size"], sim)
+
+
+def sample_groups(config: RunConfig) -> list[str]:
+    s = config["sampling"]
+    return ["samples"] + (["validation"] if s["validation_samples"] else []) + (["corners"] if s["corners"] else [])
+
+
+def pending_chunks(store: Store, groups: list[str]) -> dict[str, list[int]]:
+    """Chunks to compute: no completion record, or marked complete but damaged on disk."""
+    out = {}
+    for group in groups:
+        damaged = store.damaged_chunks(group, np.flatnonzero(store.completed(group)))
+        if damaged:
+            store.invalidate_chunks(group, damaged)
+        out[group] = store.missing_chunks(group)
+    return out
+
+
+def lazy_sensitivities(config: RunConfig, store: Store) -> tuple[xr.DataArray, xr.DataArray, xr.DataArray, int]:
+    """S^x, S^y (`eq:sensitivity y`) and S^u (`eq:sensitivity u reduced`) of the successful samples,
+    lazily over the store's chunks; and the number of failed samples (excluded)."""
+    ds = store.open_complete("samples")
+    ok = ds["status"] == 0
+    n_failed = int((~ok).sum())
+    S_x = ds["S_x"].where(ok)
+    S_y = xr.apply_ufunc(
+        lambda x, S, p: output_sensitivity(x, S, p[:, None, :]), ds["x"], S_x, ds["p"],
+        input_core_dims=[["time", "state"], ["time", "state", "param"], ["param"]],
+        output_core_dims=[["time", "output", "param"]], dask="parallelized", output_dtypes=[float],
+        dask_gufunc_kwargs={"output_sizes": {"output": 4}})
+    reference = store.open("reference")
+    S_y = S_y.assign_coords(output=reference["output"])
+    S_u = -xr.dot(reference["K_lqr"].load(), S_x, dim="state")
+    return S_x, S_y, S_u.transpose("sample", "time", "input", "param"), n_failed
+
+
+def stack_bounds(bounds: dict[str, tuple[np.ndarray, np.ndarray]]) -> tuple[np.ndarray, np.ndarray]:
+    """[S^x; S^y; S^u] bounds stacked along the output axis: (T, 14, 12)."""
+    lower = np.concatenate([bounds[s][0] for s, _, _ in SYSTEMS], axis=1)
+    upper = np.concatenate([bounds[s][1] for s, _, _ in SYSTEMS], axis=1)
+    return lower, upper
+
+
+def vertex_evaluator(config: RunConfig, executor, record: RunRecord):
+    """evaluate(vertices) → [x, ζ(x,π), K(t,x,π)] (m, T, 14): the vertex simulations as tasks."""
+
+    def evaluate(vertices: np.ndarray) -> np.ndarray:
+        start = time.perf_counter()
+        pieces = [(config.to_json(), vertices[k:k + VERTEX_CHUNK]) for k in range(0, len(vertices), VERTEX_CHUNK)]
+        x = np.concatenate(executor.map(simulate_vertices, pieces, label="vertex simulations"))
+        y, u = outputs_and_inputs(config, x, vertices)
+        record.phase("vertex simulations", start)
+        return np.concatenate([x, y, u], axis=2)
+
+    return evaluate
+
+
+def bounds_dataset(t: np.ndarray, bounds: dict, oa: OverApproximation) -> xr.Dataset:
+    data = {}
+    for sym, _, sl in SYSTEMS:
+        data[f"S_{sym}_lower"], data[f"S_{sym}_upper"] = bounds[sym]
+        data[f"{sym}_lower"], data[f"{sym}_upper"] = oa.lower[:, sl], oa.upper[:, sl]
+        data[f"{sym}_tight"] = np.all(oa.d[:, sl] == 0, axis=(1, 2)).astype("i1")
+    return make_dataset("bounds", data, t)
+
+
+def run_analysis(config: RunConfig, store_path: str | Path, executor, log=print) -> RunRecord:
+    """The paper's analysis into ``store_path``; resumes whatever is already there."""
+    record = RunRecord()
+    start = time.perf_counter()
+    store = open_store(config, store_path)
+    pr = config.problem
+    _ = pr.closed_loop
+    prepare_store(config, store)
+    record.phase("reference and LQR", start)
+
+    start = time.perf_counter()
+    groups = sample_groups(config)
+    pending = pending_chunks(store, groups)
+    record.computed_chunks = pending
+    n_total = sum(store.group_attrs(g)["n_chunks"] for g in groups)
+    n_todo = sum(len(v) for v in pending.values())
+    log(f"integrations: {n_todo} of {n_total} chunks to compute " + ", ".join(f"{g}: {len(v)}" for g, v in pending.items()))
+    tasks = [(str(store.path), config.to_json(), g, c) for g, chunks in pending.items() for c in chunks]
+    results = executor.map(run_chunk, tasks, label="integrations")
+    record.phase("integrations", start)
+    for r in results:
+        record.timings.setdefault("chunk seconds", 0.0)
+        record.timings["chunk seconds"] = round(record.timings["chunk seconds"] + r["seconds"], 3)
+
+    if store.has_group("bounds") and not any(pending.values()):
+        log("bounds: already in the store (written last and whole), nothing to recompute")
+        return record
+
+    start = time.perf_counter()
+    S_x, S_y, S_u, n_failed = lazy_sensitivities(config, store)
+    record.failed_samples = n_failed
+    if n_failed:
+        warnings.warn(f"{n_failed} sample(s) of P_b failed to integrate and are excluded from the bounds "
+                      "(see samples/status)", RuntimeWarning, stacklevel=2)
+    lazy = [b for S in (S_x, S_y, S_u) for b in sampled_bounds(S, "sample")]
+    values = executor.compute(*lazy)
+    bounds = {sym: (np.asarray(values[2 * k]), np.asarray(values[2 * k + 1])) for k, (sym, _, _) in enumerate(SYSTEMS)}
+    record.phase("sampled bounds", start)
+
+    start = time.perf_counter()
+    S_lower, S_upper = stack_bounds(bounds)
+    oa = over_approximate(S_lower, S_upper, pr.box.lower, pr.box.upper, vertex_evaluator(config, executor, record))
+    record.vertices = {"distinct": oa.n_vertices, "naive": oa.n_naive}
+    for sym, _, sl in SYSTEMS:
+        pl = np.concatenate([oa.pi_lower[:, sl].reshape(-1, 12), oa.pi_upper[:, sl].reshape(-1, 12)])
+        record.vertices[sym] = int(len(np.unique(pl, axis=0)))
+    store.write_group("bounds", bounds_dataset(pr.t_eval, bounds, oa),
+                      attrs={"failed_samples": n_failed, "vertices": json.dumps(record.vertices)})
+    record.phase("over-approximation", start)
+    return record

@@ -1,0 +1,38 @@
+"""``sts-reach status``: what a store holds and what is missing."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import zarr
+
+from storage.store import Store
+
+
+def store_status(path: str | Path) -> dict:
+    path = Path(path)
+    if not (path / "zarr.json").exists():
+        raise FileNotFoundError(f"{path}: no sts-reach store here")
+    attrs = dict(zarr.open_group(path, mode="r").attrs)
+    store = Store(path, json.loads(attrs["config"]), attrs["config_hash"])
+    out = {"store": str(path), "config_hash": attrs["config_hash"], "version": attrs.get("sts_reach_version"),
+           "groups": {}}
+    complete = True
+    for group in ("samples", "validation", "corners"):
+        if not store.has_group(group):
+            continue
+        done = store.completed(group)
+        damaged = store.damaged_chunks(group, np.flatnonzero(done))
+        missing = sorted(set(np.flatnonzero(~done).tolist()) | set(damaged))
+        status = store.open(group)["status"].values
+        out["groups"][group] = {"chunks": int(done.size), "complete": int(done.sum()) - len(damaged),
+                                "missing": missing, "damaged": damaged,
+                                "failed_samples": int(np.sum(status > 0))}
+        complete &= not missing
+    for group in ("reference", "bounds", "falsified"):
+        out["groups"][group] = {"present": store.has_group(group)}
+    complete &= store.has_group("bounds")
+    out["complete"] = bool(complete)
+    return out

@@ -1,0 +1,78 @@
+"""The units of work of a run: pure functions of (store path, configuration JSON, chunk index).
+
+Each sample-chunk task integrates its chunk and writes it into the store itself, so nothing waits
+in memory; it returns only a small summary. Tasks are deterministic: the same configuration and
+chunk give bit-identical data, whichever worker runs them and however often.
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from functools import lru_cache
+
+import numpy as np
+
+from sts_core import integrate, zeta
+from storage.store import Store
+
+from .config import RunConfig
+
+
+@lru_cache(maxsize=4)
+def load_config(config_json: str) -> RunConfig:
+    """The configuration (and, lazily, its closed loop) once per process."""
+    return RunConfig.from_dict(json.loads(config_json))
+
+
+def limit_threads(n: int | None) -> None:
+    """Numba threads per task: 1 inside a worker of a multi-worker cluster, all cores when serial."""
+    import numba
+
+    numba.set_num_threads(max(1, min(n or numba.config.NUMBA_NUM_THREADS, numba.config.NUMBA_NUM_THREADS)))
+
+
+def simulate(config: RunConfig, p: np.ndarray, sensitivities: bool):
+    pr = config.problem
+    integ = config["integration"]
+    return integrate(pr.closed_loop, p, pr.t_eval, sensitivities=sensitivities, rtol=integ["rtol"],
+                     atol=integ["atol"], method=integ["method"])
+
+
+def outputs_and_inputs(config: RunConfig, x: np.ndarray, p: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """y = ζ(x, p) (`eq:zeta`) and u = K(t, x, p) (`eq:feedback controller`) on the time grid."""
+    cl = config.problem.closed_loop
+    y = zeta(x, p[:, None, :])
+    u = cl.feedback(cl.schedule(config.problem.t_eval), x)
+    return y, u
+
+
+def run_chunk(store_path: str, config_json: str, group: str, chunk: int, threads: int | None = 1) -> dict:
+    """Integrate one chunk of ``group`` ("samples": with sensitivities; "validation"/"corners": without)
+    and write it, data first, completion record last."""
+    limit_threads(threads)
+    start = time.perf_counter()
+    config = load_config(config_json)
+    store = Store.open_or_create(store_path, config.data, config.hash, version="")
+    region = store.chunk_slice(group, chunk)
+    p = store.open(group)["p"].values[region]
+    sol = simulate(config, p, sensitivities=(group == "samples"))
+    data = {"x": sol.x, "status": sol.status.astype("i1")}
+    if group == "samples":
+        data["S_x"] = sol.S_x
+    else:
+        data["y"], data["u"] = outputs_and_inputs(config, sol.x, p)
+    store.write_chunk(group, chunk, data)
+    return {"group": group, "chunk": chunk, "samples": len(p), "failed": int(np.sum(sol.status != 0)),
+            "steps": sol.n_steps, "rhs": sol.n_rhs, "seconds": time.perf_counter() - start}
+
+
+def simulate_vertices(config_json: str, vertices: np.ndarray, threads: int | None = 1) -> np.ndarray:
+    """Closed-loop states at parameter vertices, (m, T, 6) (Φ^x at π of Proposition 1)."""
+    limit_threads(threads)
+    config = load_config(config_json)
+    sol = simulate(config, vertices, sensitivities=False)
+    if np.any(sol.status != 0):
+        bad = vertices[sol.status != 0]
+        raise RuntimeError(f"closed-loop simulation failed at {len(bad)} vertex parameter vector(s), e.g. {bad[0].tolist()}")
+    return sol.x
