@@ -156,7 +156,7 @@ class _Tracker:
 
 def local_search(sensitivity_fn: SensitivityFn, start: np.ndarray, S_lower: np.ndarray, S_upper: np.ndarray,
                  box_lower: np.ndarray, box_upper: np.ndarray, *, method: str = "L-BFGS-B",
-                 objective: str = "min", tau: float = 0.05, fd_step: float = 1e-4, maxiter: int = 15,
+                 objective: str = "softmin", tau: float = 0.05, fd_step: float = 1e-4, maxiter: int = 15,
                  max_calls: int = 40, atol: float = 1e-9, rtol: float = 1e-6, stop_on_violation: bool = False
                  ) -> LocalSearchResult:
     """One local search for parameters whose sensitivities fall outside [S_lower, S_upper] (T, n_out, n_p).

@@ -5,6 +5,7 @@ Both give bit-identical results (the tasks are deterministic); the tests check i
 
 from __future__ import annotations
 
+import contextlib
 import sys
 from typing import Any, Callable, Sequence
 
@@ -51,7 +52,8 @@ class DaskExecutor:
                                       key=f"{label or fn.__name__}-{k}-{id(args)}") for k, a in enumerate(args)]
         if self.show_progress and label:
             print(f"{label}:", file=sys.stderr)
-            progress(futures, notebook=False)
+            with contextlib.redirect_stdout(sys.stderr):  # the bar is for people; stdout stays data
+                progress(futures, notebook=False)
             print(file=sys.stderr)
         return self.client.gather(futures)
 

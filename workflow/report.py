@@ -243,6 +243,20 @@ def _drawn_subset(V: np.ndarray, lo: np.ndarray | None, up: np.ndarray | None, m
 # Figures
 
 
+def _figure(width: float, height: float, *, top: float = 0.65, bottom: float = 0.55, left: float = 0.85,
+            right: float = 0.2, hspace: float = 0.3, wspace: float = 0.2) -> Figure:
+    """A figure with fixed margins in inches (much faster than the constrained layout engine)."""
+    fig = Figure(figsize=(width, height))
+    fig.subplots_adjust(left=left / width, right=1 - right / width, top=1 - top / height, bottom=bottom / height,
+                        hspace=hspace, wspace=wspace)
+    return fig
+
+
+def _line_alpha(n: int) -> float:
+    """Thin blue lines: alpha 0.2 for a dense set (the paper's look), more opaque for a few."""
+    return float(min(0.6, max(0.2, 12.0 / max(n, 1))))
+
+
 def _save(fig: Figure, path: Path) -> Path:
     fig.savefig(path, dpi=DPI, format="png")
     return path
@@ -266,7 +280,7 @@ def _time_series_figure(d: _Data, sym: str, panels, title: str, path: Path, max_
     n = len(panels)
     ncols = 2
     nrows = (n + 1) // 2
-    fig = Figure(figsize=(11, 3.0 * nrows + 1.0), layout="constrained")
+    fig = _figure(11, 3.0 * nrows + 1.3, top=0.85, bottom=0.9, hspace=0.32, wspace=0.2)
     axes = fig.subplots(nrows, ncols, sharex=True, squeeze=False).ravel()
     t = d.t
     lo, up, nom = d.lower[sym], d.upper[sym], d.nominal[sym]
@@ -278,7 +292,7 @@ def _time_series_figure(d: _Data, sym: str, panels, title: str, path: Path, max_
     for k, (ptitle, ylabel, scale) in enumerate(panels):
         ax = axes[k]
         if lo is not None and up is not None:
-            ax.fill_between(t, scale * lo[:, k], scale * up[:, k], color=GREEN_FILL, alpha=0.45, lw=0, zorder=1)
+            ax.fill_between(t, scale * lo[:, k], scale * up[:, k], color=GREEN_FILL, alpha=0.35, lw=0, zorder=1)
             ax.plot(t, scale * lo[:, k], color=GREEN, lw=1.0, zorder=4)
             ax.plot(t, scale * up[:, k], color=GREEN, lw=1.0, zorder=4)
         if flo is not None and fup is not None:
@@ -288,7 +302,8 @@ def _time_series_figure(d: _Data, sym: str, panels, title: str, path: Path, max_
             segs = np.empty((len(idx), len(t), 2))
             segs[:, :, 0] = t
             segs[:, :, 1] = scale * V[idx, :, k]
-            ax.add_collection(LineCollection(segs, colors=BLUE, linewidths=0.6, alpha=0.2, zorder=2))
+            ax.add_collection(LineCollection(segs, colors=BLUE, linewidths=0.6, alpha=_line_alpha(len(idx)),
+                                             zorder=2))
             if lo is not None and up is not None:
                 out = (V[:, :, k] < lo[None, :, k]) | (V[:, :, k] > up[None, :, k])
                 if out.any():
@@ -313,13 +328,13 @@ def _time_series_figure(d: _Data, sym: str, panels, title: str, path: Path, max_
     n_valid = V.shape[0] if have_val else 0
     fig.suptitle(title, fontsize=12)
     fig.legend(handles=_legend_handles(d, len(idx), n_valid, have_val, d.f_lower[sym] is not None, any_outside),
-               loc="outside lower center", ncols=5, fontsize=9, frameon=False)
+               loc="lower center", ncols=5, fontsize=9, frameon=False, bbox_to_anchor=(0.5, 0.0))
     return _save(fig, path)
 
 
 def _com_figure(d: _Data, comps: tuple[int, int], labels: tuple[str, str], title: str, path: Path,
                 equal: bool) -> Path:
-    fig = Figure(figsize=(8, 7), layout="constrained")
+    fig = _figure(8, 7, top=0.4, bottom=0.6, left=0.95)
     ax = fig.subplots()
     t = d.t
     i, j = comps
@@ -332,19 +347,19 @@ def _com_figure(d: _Data, comps: tuple[int, int], labels: tuple[str, str], title
     lo, up = d.lower["y"], d.upper["y"]
     flo, fup = d.f_lower["y"], d.f_upper["y"]
     drew_cloud = False
+    degenerate = []
     for tb, colour in zip(BOX_TIMES, BOX_COLOURS):
         if tb < t[0] - 1e-9 or tb > t[-1] + 1e-9:
             continue
         k = _nearest(t, tb)
         if V is not None and V.shape[0]:
-            ax.scatter(V[:, k, i], V[:, k, j], s=4, color=BLUE, alpha=0.5, lw=0, zorder=3)
+            ax.scatter(V[:, k, i], V[:, k, j], s=6, color=BLUE, alpha=0.7, lw=0, zorder=3)
             drew_cloud = True
         if lo is not None and up is not None:
             x0, y0 = lo[k, i], lo[k, j]
             w, h = up[k, i] - x0, up[k, j] - y0
             ax.add_patch(Rectangle((x0, y0), w, h, fill=False, edgecolor=colour, lw=1.8, zorder=4))
-            # a box collapsed to (nearly) a point or a segment stays visible as a marker
-            ax.plot([x0 + w / 2], [y0 + h / 2], marker="s", ms=4, mfc="none", mec=colour, zorder=4)
+            degenerate.append((x0 + w / 2, y0 + h / 2, w, h, colour))
             handles.append(Line2D([], [], color=colour, lw=1.8,
                                   label=f"$[\\underline{{r^y}}, \\overline{{r^y}}]$ at t = {t[k]:g} s "
                                         f"({100 * w:.2g} × {100 * h:.2g} cm{'/s' if i >= 2 else ''})"))
@@ -356,6 +371,11 @@ def _com_figure(d: _Data, comps: tuple[int, int], labels: tuple[str, str], title
     if drew_cloud:
         handles.insert(1, Line2D([], [], color=BLUE, marker=".", ls="none",
                                  label=f"validation successors $P_s$ ({V.shape[0]}) at those times"))
+    # a box collapsed to (nearly) a point stays visible as an open marker
+    spans = [np.ptp(nom[:, i]) if nom is not None else 0.0, np.ptp(nom[:, j]) if nom is not None else 0.0]
+    for cx, cy, w, h, colour in degenerate:
+        if w <= 0.01 * max(spans[0], 1e-12) and h <= 0.01 * max(spans[1], 1e-12):
+            ax.plot([cx], [cy], marker="s", ms=8, mfc="none", mec=colour, mew=1.8, zorder=4)
     ax.set_xlabel(labels[0])
     ax.set_ylabel(labels[1])
     ax.grid(True, alpha=0.3)
@@ -403,7 +423,7 @@ def _falsification_rounds(falsification: Any, t: np.ndarray) -> list[dict[str, A
 
 
 def _falsification_figure(rounds: list[dict[str, Any]], path: Path) -> Path:
-    fig = Figure(figsize=(10, 7), layout="constrained")
+    fig = _figure(10, 7, top=0.75, bottom=0.6, hspace=0.25)
     ax1, ax2 = fig.subplots(2, 1, sharex=True)
     for k, r in enumerate(rounds):
         label = f"round {r['index'] if r['index'] is not None else k}"
@@ -450,7 +470,8 @@ def _dzeta_window(d: _Data, comp_info, window) -> tuple[float, float]:
     if window != "auto":
         return float(window[0]), float(window[1])
     if comp_info is not None:
-        on = np.flatnonzero(comp_info[0] > 0)
+        corr = comp_info[0]
+        on = np.flatnonzero(corr > 0.01 * corr.max()) if corr.max() > 0 else []
         if len(on):
             tc = d.t[on[0]]
             return max(d.t[0], tc - 0.07), min(d.t[-1], tc + 0.08)
@@ -467,7 +488,7 @@ def _dzeta_figure(d: _Data, groups: Mapping[str, xr.Dataset], path: Path, window
         t0, t1 = d.t[0], d.t[-1]
     t = d.t[sel]
     two = info is not None
-    fig = Figure(figsize=(10, 7.5 if two else 5.5), layout="constrained")
+    fig = _figure(10, 7.5 if two else 5.5, top=0.75, bottom=0.6, left=0.95, hspace=0.2)
     if two:
         ax, axc = fig.subplots(2, 1, sharex=True, height_ratios=(2.2, 1))
     else:
@@ -480,7 +501,7 @@ def _dzeta_figure(d: _Data, groups: Mapping[str, xr.Dataset], path: Path, window
         segs = np.empty((len(idx), len(t), 2))
         segs[:, :, 0] = t
         segs[:, :, 1] = V[idx][:, sel, comp]
-        ax.add_collection(LineCollection(segs, colors=BLUE, linewidths=0.6, alpha=0.2, zorder=2))
+        ax.add_collection(LineCollection(segs, colors=BLUE, linewidths=0.6, alpha=_line_alpha(len(idx)), zorder=2))
         extra = f" ({len(idx)} of {V.shape[0]} drawn)" if len(idx) < V.shape[0] else f" ({V.shape[0]})"
         handles.append(Line2D([], [], color=BLUE, alpha=0.6, label="validation trajectories $P_s$" + extra))
     if lo is not None and up is not None:
@@ -501,7 +522,9 @@ def _dzeta_figure(d: _Data, groups: Mapping[str, xr.Dataset], path: Path, window
     ax.grid(True, alpha=0.3)
     ax.set_xlim(t0, t1)
     ax.autoscale_view(scalex=False)
-    ax.legend(handles=handles, fontsize=8.5, loc="best", framealpha=0.9)
+    y0, y1 = ax.get_ylim()
+    ax.set_ylim(y0, y1 + 0.3 * (y1 - y0))  # headroom for the legend
+    ax.legend(handles=handles, fontsize=8.5, loc="upper left", ncols=2, framealpha=0.9)
     ax.set_title(r"Zoom on the $\dot y_{CoM}$ bounds: non-smooth where the compensation $d^4_j(t)$ switches",
                  fontsize=10)
     meta: dict[str, Any] = {"window_s": [float(t0), float(t1)]}
@@ -510,25 +533,29 @@ def _dzeta_figure(d: _Data, groups: Mapping[str, xr.Dataset], path: Path, window
         axc.plot(t, 100 * corr[sel], color=GREEN, marker="o", ms=3.5, lw=1.2)
         axc.set_ylabel(r"$d^4(t)(\underline{\pi}^4-\overline{\pi}^4)$ [cm/s]", fontsize=9)
         axc.grid(True, alpha=0.3)
-        # switches: times where the set of parameters with d ≠ 0 changes
+        # switches of d^4_j: on (0 → bound), off (bound → 0), or from one bound to the other (the centre
+        # S*_4j changes sign while d ≠ 0 on either side: S̄ → S̲ or S̲ → S̄)
+        _, dmat, nonneg = info
         nz = dmat != 0.0
-        change = np.flatnonzero(np.any(nz[1:] != nz[:-1], axis=1)) + 1
         switches = []
-        for k in change:
-            if t0 - 1e-9 <= d.t[k] <= t1 + 1e-9:
-                on = [PARAM_NAMES[j] for j in np.flatnonzero(nz[k] & ~nz[k - 1])]
-                off = [PARAM_NAMES[j] for j in np.flatnonzero(~nz[k] & nz[k - 1])]
-                switches.append({"t": float(d.t[k]), "on": on, "off": off})
-                for a in (ax, axc):
-                    a.axvline(d.t[k], color="0.4", ls=":", lw=0.9, zorder=0)
-                txt = ", ".join([f"+{n}" for n in on] + [f"−{n}" for n in off])
-                axc.annotate(txt, (d.t[k], 1.0), xycoords=("data", "axes fraction"), xytext=(2, -2),
-                             textcoords="offset points", va="top", fontsize=8, color="0.25")
-        axc.set_title(r"compensation term of Proposition 1 (bound widening); dotted: $d^4_j$ switching on (+) / off (−)",
-                      fontsize=9)
+        for k in range(1, len(d.t)):
+            if not (t0 - 1e-9 <= d.t[k] <= t1 + 1e-9):
+                continue
+            on = [PARAM_NAMES[j] for j in np.flatnonzero(nz[k] & ~nz[k - 1])]
+            off = [PARAM_NAMES[j] for j in np.flatnonzero(~nz[k] & nz[k - 1])]
+            flip = [PARAM_NAMES[j] for j in np.flatnonzero(nz[k] & nz[k - 1] & (nonneg[k] != nonneg[k - 1]))]
+            if not (on or off or flip):
+                continue
+            switches.append({"t": float(d.t[k]), "on": on, "off": off, "other_bound": flip})
+            for a in (ax, axc):
+                a.axvline(d.t[k], color="0.4", ls=":", lw=0.9, zorder=0)
+            txt = "\n".join([f"+{n}" for n in on] + [f"−{n}" for n in off] + [f"±{n}" for n in flip])
+            axc.annotate(txt, (d.t[k], 1.0), xycoords=("data", "axes fraction"), xytext=(2, -2),
+                         textcoords="offset points", va="top", fontsize=8, color="0.25")
+        axc.set_title(r"compensation term of Proposition 1 (bound widening); dotted: $d^4_j$ switching on (+), "
+                      r"off (−), or to the other bound (±)", fontsize=9)
         meta["switches"] = switches
-        first = np.flatnonzero(corr > 0)
-        meta["first_nonzero_compensation_t_s"] = float(d.t[first[0]]) if len(first) else None
+        meta["max_compensation_in_window_cm_s"] = float(100 * corr[sel].max())
         axc.set_xlabel("time t [s]")
     else:
         ax.set_xlabel("time t [s]")
@@ -672,22 +699,35 @@ def _markdown(summary: dict[str, Any]) -> str:
         L += ["## Validation: containment and conservatism", ""]
         L += ["Fraction of (sample, time, component) points inside the over-approximation, and the ratio of "
               "the bound width to the Monte Carlo hull width (1 = as tight as the samples).", ""]
-        head = ["quantity", "samples", "fraction inside", "trajectories inside", "width ratio (median)",
-                "width ratio (max)"]
+        head = ["quantity", "samples", "fraction inside", "trajectories inside", "points outside"]
         L += ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
-
-        def rows(prefix, block):
+        blocks = [("", c)] + ([("box corners: ", c["corners"])] if isinstance(c.get("corners"), Mapping) else [])
+        for prefix, block in blocks:
             for sym in ("x", "y", "u"):
                 e = block.get(sym)
                 if isinstance(e, Mapping):
                     L.append("| " + " | ".join([prefix + sym, _fmt(e.get("n_samples")), _fmt(e.get("fraction_inside"), 6),
-                                                _fmt(e.get("trajectories_inside"), 6),
-                                                _fmt(e.get("width_ratio_median"), 3),
-                                                _fmt(e.get("width_ratio_max"), 3)]) + " |")
-        rows("", c)
-        if isinstance(c.get("corners"), Mapping):
-            rows("box corners: ", c["corners"])
+                                                _fmt(e.get("trajectories_inside"), 6), _fmt(e.get("n_outside"))]) + " |")
         L.append("")
+        comp_rows = []
+        for sym in ("x", "y", "u"):
+            e = c.get(sym)
+            if not isinstance(e, Mapping):
+                continue
+            per = e.get("fraction_inside_per_component")
+            med, mx = e.get("width_ratio_median"), e.get("width_ratio_max")
+            names = list(per) if isinstance(per, Mapping) else list(med) if isinstance(med, Mapping) else []
+            for k, name in enumerate(names):
+                def pick(v):
+                    if isinstance(v, Mapping):
+                        return v.get(name)
+                    if isinstance(v, (list, tuple)) and k < len(v):
+                        return v[k]
+                    return None
+                comp_rows.append(f"| {sym} | {name} | {_fmt(pick(per), 6)} | {_fmt(pick(med), 3)} | {_fmt(pick(mx), 3)} |")
+        if comp_rows:
+            L += ["| quantity | component | fraction inside | width ratio (median over t) | width ratio (max over t) |",
+                  "|---|---|---|---|---|"] + comp_rows + [""]
         if c.get("n_failed_samples"):
             L += [f"{c['n_failed_samples']} validation sample(s) failed to integrate and are excluded (counted).", ""]
     t = summary.get("timings")

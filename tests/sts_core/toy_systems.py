@@ -6,8 +6,20 @@ right-hand side (``sched[0]``), since these systems have no reference or gain sc
 
 from __future__ import annotations
 
+import numba
 import numpy as np
+import pytest
 from scipy.linalg import expm
+
+
+@pytest.fixture(scope="module")
+def serial_numba():
+    """One numba thread while integrating these tiny batches: the integrator's parallel kernels cost
+    more in thread hand-offs than they compute here (10x slower on a busy 2-core machine)."""
+    n = numba.get_num_threads()
+    numba.set_num_threads(1)
+    yield
+    numba.set_num_threads(n)
 
 
 class AffineSystem:

@@ -1,0 +1,35 @@
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+SMALL = """
+[sampling]
+samples = 24
+chunk_size = 8
+validation_samples = 16
+simulation_chunk_size = 8
+corners = false
+
+[falsification]
+enabled = false
+"""
+
+
+@pytest.fixture
+def small_config(tmp_path: Path) -> Path:
+    path = tmp_path / "small.toml"
+    path.write_text(SMALL)
+    return path
+
+
+def sts_reach(*args: str, env: dict | None = None, check: bool = True) -> subprocess.CompletedProcess:
+    """The installed command line, as a user runs it (a real process)."""
+    full_env = {**os.environ, **(env or {})}
+    proc = subprocess.run([sys.executable, "-m", "workflow.cli", *args], capture_output=True, text=True,
+                          env=full_env, timeout=900)
+    if check and proc.returncode != 0:
+        raise AssertionError(f"sts-reach {' '.join(args)} exited {proc.returncode}:\n{proc.stderr[-4000:]}")
+    return proc
