@@ -200,21 +200,27 @@ def local_search(sensitivity_fn: SensitivityFn, start: np.ndarray, S_lower: np.n
         f = tr.evaluate(u[None, :])[0]
         return float(f) if np.isfinite(f) else penalty
 
-    n_iter, message = 0, ""
+    iterations = [0]
+
+    def callback(*_):
+        iterations[0] += 1
+
+    message = ""
     bounds = [(0.0, 1.0)] * n_p
     try:
         if method == "L-BFGS-B":
-            res = minimize(fun_grad, u0, jac=True, method="L-BFGS-B", bounds=bounds,
+            res = minimize(fun_grad, u0, jac=True, method="L-BFGS-B", bounds=bounds, callback=callback,
                            options={"maxiter": maxiter, "maxfun": max_calls})
         elif method == "Powell":
-            res = minimize(fun, u0, method="Powell", bounds=bounds,
+            res = minimize(fun, u0, method="Powell", bounds=bounds, callback=callback,
                            options={"maxiter": maxiter, "maxfev": max_calls, "xtol": 1e-3})
         else:
-            res = minimize(fun, u0, method="Nelder-Mead", bounds=bounds,
+            res = minimize(fun, u0, method="Nelder-Mead", bounds=bounds, callback=callback,
                            options={"maxiter": maxiter, "maxfev": max_calls})
-        n_iter, message = int(res.nit), str(res.message)
+        message = str(res.message)
     except _Stop as stop:
         message = str(stop)
+    n_iter = iterations[0]
     if tr.best_p is None:  # nothing evaluated successfully
         nan = np.full(S_lower.shape[0], np.nan)
         return LocalSearchResult(start, start.copy(), np.nan, nan, nan, np.full(S_lower.shape, np.nan),

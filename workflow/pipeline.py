@@ -186,7 +186,8 @@ def run_analysis(config: RunConfig, store_path: str | Path, executor, log=print)
     for sym, _, sl in SYSTEMS:
         pl = np.concatenate([oa.pi_lower[:, sl].reshape(-1, 12), oa.pi_upper[:, sl].reshape(-1, 12)])
         record.vertices[sym] = int(len(np.unique(pl, axis=0)))
-    store.write_group("bounds", bounds_dataset(pr.t_eval, bounds, oa),
-                      attrs={"failed_samples": n_failed, "vertices": json.dumps(record.vertices)})
     record.phase("over-approximation", start)
+    store.write_group("bounds", bounds_dataset(pr.t_eval, bounds, oa),
+                      attrs={"failed_samples": n_failed, "vertices": json.dumps(record.vertices),
+                             "timings": json.dumps(record.timings)})
     return record

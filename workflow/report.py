@@ -27,7 +27,7 @@ import json
 import math
 import time as _time
 from pathlib import Path
-from typing import Any, Iterable, Mapping
+from typing import Any, Mapping
 
 import numpy as np
 import xarray as xr
@@ -252,6 +252,12 @@ def _figure(width: float, height: float, *, top: float = 0.65, bottom: float = 0
     return fig
 
 
+def _tex_param(name: str) -> str:
+    """m1 → $m_{1}$, lc2 → $l_{c2}$ (so that I1 and l1 stay distinguishable)."""
+    head, tail = name[0], name[1:]
+    return f"${head}_{{{tail}}}$"
+
+
 def _line_alpha(n: int) -> float:
     """Thin blue lines: alpha 0.2 for a dense set (the paper's look), more opaque for a few."""
     return float(min(0.6, max(0.2, 12.0 / max(n, 1))))
@@ -280,15 +286,19 @@ def _time_series_figure(d: _Data, sym: str, panels, title: str, path: Path, max_
     n = len(panels)
     ncols = 2
     nrows = (n + 1) // 2
-    fig = _figure(11, 3.0 * nrows + 1.3, top=0.85, bottom=0.9, hspace=0.32, wspace=0.2)
+    V = d.values[sym]
+    lo, up = d.lower[sym], d.upper[sym]
+    have_val = V is not None and V.shape[0] > 0
+    any_outside = bool(have_val and lo is not None and up is not None and np.any((V < lo) | (V > up)))
+    n_handles = 2 + (d.f_lower[sym] is not None) + have_val + any_outside
+    legend_rows = 1 if n_handles <= 4 else 2
+    bottom = 0.7 + 0.25 * legend_rows
+    fig = _figure(11, 3.0 * nrows + 0.85 + bottom, top=0.85, bottom=bottom, hspace=0.32, wspace=0.2)
     axes = fig.subplots(nrows, ncols, sharex=True, squeeze=False).ravel()
     t = d.t
-    lo, up, nom = d.lower[sym], d.upper[sym], d.nominal[sym]
+    nom = d.nominal[sym]
     flo, fup = d.f_lower[sym], d.f_upper[sym]
-    V = d.values[sym]
-    have_val = V is not None and V.shape[0] > 0
     idx = _drawn_subset(V, lo, up, max_drawn) if have_val else np.array([], dtype=int)
-    any_outside = False
     for k, (ptitle, ylabel, scale) in enumerate(panels):
         ax = axes[k]
         if lo is not None and up is not None:
@@ -307,7 +317,6 @@ def _time_series_figure(d: _Data, sym: str, panels, title: str, path: Path, max_
             if lo is not None and up is not None:
                 out = (V[:, :, k] < lo[None, :, k]) | (V[:, :, k] > up[None, :, k])
                 if out.any():
-                    any_outside = True
                     s, ti = np.nonzero(out)
                     keep = slice(None, None, max(1, len(s) // 2000))
                     ax.plot(t[ti[keep]], scale * V[s[keep], ti[keep], k], "x", color="k", ms=3, zorder=6)
@@ -327,8 +336,9 @@ def _time_series_figure(d: _Data, sym: str, panels, title: str, path: Path, max_
         axes[n - 1].set_xlabel("time t [s]")
     n_valid = V.shape[0] if have_val else 0
     fig.suptitle(title, fontsize=12)
-    fig.legend(handles=_legend_handles(d, len(idx), n_valid, have_val, d.f_lower[sym] is not None, any_outside),
-               loc="lower center", ncols=5, fontsize=9, frameon=False, bbox_to_anchor=(0.5, 0.0))
+    handles = _legend_handles(d, len(idx), n_valid, have_val, d.f_lower[sym] is not None, any_outside)
+    legend_cols = len(handles) if len(handles) <= 4 else math.ceil(len(handles) / 2)
+    fig.legend(handles=handles, loc="lower center", ncols=legend_cols, fontsize=9, frameon=False, bbox_to_anchor=(0.5, 0.0))
     return _save(fig, path)
 
 
@@ -423,7 +433,7 @@ def _falsification_rounds(falsification: Any, t: np.ndarray) -> list[dict[str, A
 
 
 def _falsification_figure(rounds: list[dict[str, Any]], path: Path) -> Path:
-    fig = _figure(10, 7, top=0.75, bottom=0.6, hspace=0.25)
+    fig = _figure(10, 7.2, top=0.95, bottom=0.6, hspace=0.32)
     ax1, ax2 = fig.subplots(2, 1, sharex=True)
     for k, r in enumerate(rounds):
         label = f"round {r['index'] if r['index'] is not None else k}"
@@ -436,16 +446,20 @@ def _falsification_figure(rounds: list[dict[str, Any]], path: Path) -> Path:
         ax2.plot(r["t"], r["J_F"], lw=1.2, marker=".", ms=3, label=label)
     ax2.axhline(0.0, color="k", lw=0.8)
     ax1.set_ylabel("time spent per time step [s]")
-    ax1.set_title("Length of a falsification iteration per time step", fontsize=10)
+    title = "Length of a falsification iteration per time step (paper: first 17 steps only, then impractical)"
     if any(r["time_per_step"] is not None and r["time_per_step"].ndim == 0 for r in rounds):
-        ax1.text(0.01, 0.97, "one local search covers every t at once: round time / number of time steps",
-                 transform=ax1.transAxes, va="top", fontsize=8.5, color="0.3")
+        title += "\napportioned: one local search covers every t at once, so round time / number of time steps"
+    ax1.set_title(title, fontsize=10)
+    tmin = min(float(r["t"][0]) for r in rounds)
+    tmax = max(float(r["t"][-1]) for r in rounds)
+    if tmax > tmin:
+        ax1.set_xlim(tmin, tmax)
     ax2.set_ylabel(r"$J_F(t)$ [sensitivity units]")
     ax2.set_xlabel("time t [s]")
     ax2.set_title(r"Cost $J_F(t)$ (negative: a sensitivity outside the sampled bounds was found)", fontsize=10)
     for ax in (ax1, ax2):
         ax.grid(True, alpha=0.3)
-        if len(rounds) > 1 or ax is ax1:
+        if ax.get_legend_handles_labels()[0] and (len(rounds) > 1 or ax is ax1):
             ax.legend(fontsize=8.5, loc="best")
     fig.suptitle("Falsification of the sampled sensitivity bounds (fig:FalsificationMetrics)", fontsize=12)
     return _save(fig, path)
@@ -546,14 +560,28 @@ def _dzeta_figure(d: _Data, groups: Mapping[str, xr.Dataset], path: Path, window
             flip = [PARAM_NAMES[j] for j in np.flatnonzero(nz[k] & nz[k - 1] & (nonneg[k] != nonneg[k - 1]))]
             if not (on or off or flip):
                 continue
-            switches.append({"t": float(d.t[k]), "on": on, "off": off, "other_bound": flip})
+            switches.append({"t": round(float(d.t[k]), 9), "on": on, "off": off, "other_bound": flip})
+        label_switches = len(switches) <= 8  # beyond that the labels would pile up: lines only (all in the JSON)
+        for sw in switches:
             for a in (ax, axc):
-                a.axvline(d.t[k], color="0.4", ls=":", lw=0.9, zorder=0)
-            txt = "\n".join([f"+{n}" for n in on] + [f"−{n}" for n in off] + [f"±{n}" for n in flip])
-            axc.annotate(txt, (d.t[k], 1.0), xycoords=("data", "axes fraction"), xytext=(2, -2),
-                         textcoords="offset points", va="top", fontsize=8, color="0.25")
+                a.axvline(sw["t"], color="0.4", ls=":", lw=0.9, zorder=0)
+            if not label_switches:
+                continue
+            items = ([f"+{_tex_param(n)}" for n in sw["on"]] + [f"−{_tex_param(n)}" for n in sw["off"]]
+                     + [f"±{_tex_param(n)}" for n in sw["other_bound"]])
+            if len(items) > 3:
+                items = items[:3] + [f"(+{len(items) - 3})"]
+            right = sw["t"] > t0 + 0.85 * (t1 - t0)
+            axc.annotate("\n".join(items), (sw["t"], 1.0), xycoords=("data", "axes fraction"),
+                         xytext=(-2 if right else 2, -2), textcoords="offset points", va="top",
+                         ha="right" if right else "left", fontsize=9, color="0.2", math_fontfamily="dejavuserif",
+                         bbox=dict(boxstyle="round,pad=0.15", fc="white", ec="none", alpha=0.8))
         axc.set_title(r"compensation term of Proposition 1 (bound widening); dotted: $d^4_j$ switching on (+), "
-                      r"off (−), or to the other bound (±)", fontsize=9)
+                      r"off (−), or to the other bound (±)" + ("" if label_switches else
+                                                               f"\n{len(switches)} switches: listed in summary.json"),
+                      fontsize=9)
+        c0, c1 = axc.get_ylim()
+        axc.set_ylim(c0, c1 + 0.45 * (c1 - c0))  # room for the switch labels
         meta["switches"] = switches
         meta["max_compensation_in_window_cm_s"] = float(100 * corr[sel].max())
         axc.set_xlabel("time t [s]")
@@ -617,8 +645,8 @@ def _basic_claims(d: _Data, containment: Mapping[str, Any] | None) -> list[dict[
             "equal to the paper's printed digits", "m")
     if xl is not None and xu is not None:
         dev = float(max(abs(xu[-1, 0] * deg - 90.0), abs(xl[-1, 0] * deg - 90.0)))
-        row("θ1(tf) bounds: largest deviation from 90°", PAPER["theta1_tf_deviation_deg"], dev, dev <= 0.5 + 0.05,
-            "within ±0.5° (paper's printed precision)", "deg")
+        row("θ1(tf) bounds: largest deviation from 90°", PAPER["theta1_tf_deviation_deg"], dev, dev < 0.55,
+            "within ±0.5° to the paper's printed precision (< 0.55°)", "deg")
         v = float(np.max(xu[:, 1]) * deg)
         row("θ2 upper bound never positive (max over t)", PAPER["theta2_upper_max_deg"], v, v <= 0.0,
             "max ≤ 0", "deg")
@@ -685,14 +713,16 @@ def _containment_section(d: _Data, containment: Mapping[str, Any] | None, groups
 
 def _markdown(summary: dict[str, Any]) -> str:
     L = ["# sts-reach report", ""]
-    L += ["Headline results beside the paper's (Narvaez-Aroche et al., DSCC 2018). Angles in degrees.", ""]
+    L += ["Headline results beside the paper's (Narvaez-Aroche et al., DSCC 2018). Angles in degrees. "
+          "`holds` applies the stated criterion; a claim that does not hold needs an explanation, not a tolerance.", ""]
     claims = summary.get("claims") or []
     if claims:
         extra = [k for k in ("units", "criterion", "note") if any(k in r for r in claims)]
         head = ["claim", "paper", "ours", "holds"] + extra
         L += ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
         for r in claims:
-            L.append("| " + " | ".join(_fmt(r.get(k)) for k in head) + " |")
+            cells = [_fmt(r.get("ours_text")) if k == "ours" and r.get("ours_text") else _fmt(r.get(k)) for k in head]
+            L.append("| " + " | ".join(cells) + " |")
         L.append("")
     c = summary.get("containment") or {}
     if c:
@@ -817,8 +847,8 @@ def write_report(groups: dict[str, xr.Dataset], out_dir: Path, *, claims: list[d
                         "J_F_min": [float(np.nanmin(r["J_F"])) if np.isfinite(r["J_F"]).any() else None
                                     for r in rounds]}
         if isinstance(falsification, Mapping):
-            fals_summary["details"] = _to_jsonable({k: v for k, v in falsification.items() if k != "rounds"
-                                                    and np.ndim(v) == 0})
+            fals_summary["details"] = _to_jsonable({k: v for k, v in falsification.items()
+                                                    if isinstance(v, (bool, int, float, str, np.generic))})
         elif hasattr(falsification, "to_dict"):
             fals_summary["details"] = _to_jsonable(falsification.to_dict())
     else:

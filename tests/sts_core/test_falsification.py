@@ -10,7 +10,7 @@ import pytest
 from sts_core.bounds import sampled_bounds
 from sts_core.falsification import falsification_cost, falsify, local_search, normalised_margin
 
-from .toy_systems import SineSystem
+from .toy_systems import SineSystem, serial_numba  # noqa: F401 (fixture)
 
 T = np.linspace(0.0, 4.0, 81)
 SYS = SineSystem()
@@ -64,15 +64,17 @@ def planted():
     return L, U, Lp, Up, times
 
 
-@pytest.mark.parametrize("method, objective", [("L-BFGS-B", "softmin"), ("L-BFGS-B", "min"),
-                                               ("Powell", "min"), ("Nelder-Mead", "min")])
-def test_local_search_finds_a_planted_violation(method, objective):
-    """Exact bounds with one entry shrunk by 30 % of its width at 11 times: the only violation."""
+@pytest.mark.parametrize("method", ["L-BFGS-B", "Powell", "Nelder-Mead"])
+def test_local_search_finds_a_planted_violation(method):
+    """Exact bounds with one entry shrunk by 30 % of its width at 11 times: the only violation.
+
+    On the hard min J = min_t,ij m, L-BFGS-B and Nelder–Mead stall from this start at J = +2e-6: for
+    almost every p some entry touches its exact bound at some t, so the hard min is flat near 0. The
+    soft-min (the default objective) aggregates all entries and every method descends it."""
     Lp, Up = SYS.exact_sensitivity_bounds(T)
     times = np.arange(30, 41)
     Up[times, 0, 0] -= 0.3 * (Up[times, 0, 0] - Lp[times, 0, 0])
-    res = local_search(sfn, np.array([1.5, 1.0]), Lp, Up, SYS.lower, SYS.upper, method=method,
-                       objective=objective, max_calls=60)
+    res = local_search(sfn, np.array([1.5, 1.0]), Lp, Up, SYS.lower, SYS.upper, method=method, max_calls=60)
     assert res.violated and res.J_best < -0.1, res
     bad = np.argwhere(normalised_margin(res.S_best, Lp, Up) < 0)
     assert len(bad) and np.all(bad[:, 1:] == 0) and set(bad[:, 0]) <= set(times)
@@ -118,6 +120,7 @@ def test_stop_on_violation_and_failed_samples():
     assert res.violated and res.message == "violation found"
 
 
+@pytest.mark.usefixtures("serial_numba")
 def test_one_small_falsification_on_the_sts_closed_loop():
     from sts_core.parameters import latin_hypercube
     from sts_core.problem import paper_problem

@@ -14,8 +14,9 @@ from scipy.linalg import expm
 
 @pytest.fixture(scope="module")
 def serial_numba():
-    """One numba thread while integrating these tiny batches: the integrator's parallel kernels cost
-    more in thread hand-offs than they compute here (10x slower on a busy 2-core machine)."""
+    """One numba thread while integrating small batches: the integrator's parallel (OpenMP) kernels
+    cost more in thread hand-offs than they compute for a few samples, and on a shared 2-core machine
+    their spin-waiting made single calls 10–400x slower (0.25 s → up to 95 s for one STS sample)."""
     n = numba.get_num_threads()
     numba.set_num_threads(1)
     yield

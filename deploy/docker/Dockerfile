@@ -1,0 +1,12 @@
+# The sts-reach image: scheduler, workers and the client all run it.
+FROM python:3.11-slim
+ENV PIP_NO_CACHE_DIR=1 NUMBA_NUM_THREADS=1 NUMBA_CACHE_DIR=/tmp/numba
+WORKDIR /opt/sts-reach
+COPY pyproject.toml README.md LICENSE ./
+COPY sts_core ./sts_core
+COPY storage ./storage
+COPY workflow ./workflow
+RUN pip install . && useradd --create-home sts
+USER sts
+WORKDIR /data
+CMD ["sts-reach", "--help"]

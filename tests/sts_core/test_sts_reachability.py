@@ -1,0 +1,125 @@
+"""The reachability engine on the STS closed loop, with small sample counts (the paper uses 500 + 500).
+
+x, y and u over-approximations by Proposition 1 from sampled bounds of S^x, S^y = ∂ζ/∂x S^x + ∂ζ/∂p
+(`eq:sensitivity y`) and S^u = −K_LQR S^x (`eq:sensitivity u reduced`); every distinct vertex
+simulated once; validation with a second, different Latin hypercube; the box corners as a harder
+test of the sampled bounds (reported, not required to pass: falsification is what addresses them).
+"""
+
+import numpy as np
+import pytest
+
+from sts_core.bounds import sampled_bounds
+from sts_core.claims import claims_table, headline_claims
+from sts_core.com import output_sensitivity, zeta
+from sts_core.overapprox import over_approximate
+from sts_core.parameters import latin_hypercube
+from sts_core.problem import paper_problem
+from sts_core.sensitivity import integrate
+from sts_core.validation import containment
+
+from .toy_systems import serial_numba  # noqa: F401 (fixture)
+
+N_BOUNDS, N_VALIDATION = 24, 24
+
+# Batches of 24–256 samples: one numba thread is as fast here and immune to the OpenMP spin-wait
+# slow-downs seen on a shared 2-core machine (see toy_systems.serial_numba).
+pytestmark = pytest.mark.usefixtures("serial_numba")
+
+
+@pytest.fixture(scope="module")
+def sts():
+    pr = paper_problem()
+    cl, t = pr.closed_loop, pr.t_eval
+    sched = cl.schedule(t)
+    Pb, Ps = latin_hypercube(pr.box, N_BOUNDS, 1), latin_hypercube(pr.box, N_VALIDATION, 2)
+    sol_b = integrate(cl, Pb, t, rtol=pr.rtol, atol=pr.atol)
+    sol_s = integrate(cl, Ps, t, sensitivities=False, rtol=pr.rtol, atol=pr.atol)
+    assert np.all(sol_b.status == 0) and np.all(sol_s.status == 0)
+
+    def simulate(V):
+        sol = integrate(cl, V, t, sensitivities=False, rtol=pr.rtol, atol=pr.atol)
+        assert np.all(sol.status == 0), f"vertex simulation failed: {np.flatnonzero(sol.status)}"
+        return sol.x
+
+    outputs = {
+        "x": (sol_b.S_x, simulate, lambda x, p: x),
+        "y": (output_sensitivity(sol_b.x, sol_b.S_x, Pb[:, None, :]), lambda V: zeta(simulate(V), V[:, None, :]),
+              lambda x, p: zeta(x, p[:, None, :])),
+        "u": (cl.input_sensitivity(sched, sol_b.S_x), lambda V: cl.feedback(sched, simulate(V)),
+              lambda x, p: cl.feedback(sched, x)),
+    }
+    oa, mc, bounds = {}, {}, {}
+    for name, (S, evaluate, observe) in outputs.items():
+        bounds[name] = sampled_bounds(S)
+        oa[name] = over_approximate(*bounds[name], pr.box.lower, pr.box.upper, evaluate)
+        mc[name] = observe(sol_s.x, Ps)
+    return dict(pr=pr, cl=cl, t=t, sched=sched, oa=oa, mc=mc, bounds=bounds, observe=outputs)
+
+
+@pytest.mark.parametrize("name", ["x", "y", "u"])
+def test_each_distinct_vertex_is_simulated_once(sts, name):
+    oa = sts["oa"][name]
+    n_out = {"x": 6, "y": 4, "u": 4}[name]
+    assert oa.n_naive == 2 * n_out * sts["t"].size
+    # the authors report ~130 distinct of 2·6·351 for x with 500 samples; 24 samples give a few more
+    assert oa.n_vertices < 0.1 * oa.n_naive, (oa.n_vertices, oa.n_naive)
+    box = sts["pr"].box
+    assert np.all((oa.vertices == box.lower) | (oa.vertices == box.upper))
+    print(f"{name}: {oa.n_vertices} distinct vertices of {oa.n_naive}; tight at {oa.tight.sum()} of {oa.tight.size} times")
+
+
+@pytest.mark.parametrize("name", ["x", "y", "u"])
+def test_validation_trajectories_inside(sts, name):
+    oa, V = sts["oa"][name], sts["mc"][name]
+    c = containment(V, oa.lower, oa.upper)
+    assert c.n_failed == 0 and not oa.inverted.any()
+    assert c.all_inside, (f"{name}: {c.n_outside} of {c.n_points} points outside; worst {c.worst_excess:.3g} "
+                          f"({c.worst_excess_relative:.3g} of the bound width) at (sample, t, i) = {c.worst_excess_index}")
+    assert np.all(c.width_ratio_median >= 1.0)
+    print(f"{name}: width / MC hull width, median per component {np.round(c.width_ratio_median, 2)}, "
+          f"max {np.round(c.width_ratio_max, 2)}")
+
+
+def test_reference_inside_and_initial_sets(sts):
+    oa, t, cl, pr = sts["oa"], sts["t"], sts["cl"], sts["pr"]
+    x_hat, u_hat, _ = sts["sched"]
+    y_hat = zeta(x_hat, pr.box.nominal)
+    for name, ref in (("x", x_hat), ("y", y_hat), ("u", u_hat)):
+        tol = 1e-6 * np.maximum(1.0, np.abs(ref))  # the reference is tracked to integration accuracy
+        assert np.all(oa[name].lower <= ref + tol) and np.all(ref - tol <= oa[name].upper), name
+    # a single initial state: x and the CoM velocity have zero-width sets at t0, the CoM position not
+    np.testing.assert_allclose(oa["x"].lower[0], cl.x0, atol=1e-12)
+    np.testing.assert_allclose(oa["x"].upper[0], cl.x0, atol=1e-12)
+    np.testing.assert_allclose(oa["y"].upper[0, 2:] - oa["y"].lower[0, 2:], 0.0, atol=1e-12)
+    assert np.all(oa["y"].upper[0, :2] - oa["y"].lower[0, :2] > 1e-3)
+    assert oa["x"].tight[0]
+
+
+def test_box_corners_before_falsification(sts):
+    """Every 16th of the 4096 box corners (256, deterministic): how many land outside the bounds."""
+    pr, t = sts["pr"], sts["t"]
+    P = pr.box.corners()[::16]
+    sol = integrate(sts["cl"], P, t, sensitivities=False, rtol=pr.rtol, atol=pr.atol)
+    assert np.all(sol.status == 0)
+    lines = []
+    for name in ("x", "y", "u"):
+        oa = sts["oa"][name]
+        c = containment(sts["observe"][name][2](sol.x, P), oa.lower, oa.upper)
+        assert c.n_failed == 0 and c.n_points == len(P) * t.size * oa.lower.shape[1]
+        lines.append(f"{name}: {100 * (1 - c.fraction_inside):.3f} % of points outside, "
+                     f"{100 * (1 - c.trajectories_inside):.1f} % of corners leave the bounds, worst "
+                     f"{c.worst_excess_relative:.3g} of the bound width")
+    print(f"{len(P)} corners, bounds from {N_BOUNDS} samples:\n" + "\n".join(lines))
+
+
+def test_headline_claims_run_on_the_model(sts):
+    oa, pr = sts["oa"], sts["pr"]
+    x_hat, u_hat, _ = sts["sched"]
+    y_hat = zeta(x_hat, pr.box.nominal)
+    rows = headline_claims(sts["t"], oa["x"].lower, oa["x"].upper, oa["y"].lower, oa["y"].upper, oa["u"].lower,
+                           oa["u"].upper, x_hat, y_hat, u_hat,
+                           containment={k: containment(sts["mc"][k], oa[k].lower, oa[k].upper) for k in oa})
+    by = {r.claim.split(" ")[0]: r for r in rows}
+    assert by["initial"].holds and by["CoM"].holds  # properties of the reference, not of the sample count
+    print(claims_table(rows))

@@ -1,0 +1,74 @@
+"""Containment of Monte Carlo trajectories in over-approximations (the paper's P_s validation)."""
+
+import json
+
+import numpy as np
+import pytest
+
+from sts_core.validation import containment
+
+
+@pytest.fixture
+def case():
+    T, n_out = 5, 2
+    t = np.arange(T, dtype=float)
+    lower = np.stack([-1.0 - t, -2.0 * np.ones(T)], axis=1)
+    upper = np.stack([1.0 + t, 2.0 * np.ones(T)], axis=1)
+    lower[0], upper[0] = 0.0, 0.0  # a zero-width bound at t = 0 (single initial state)
+    V = np.zeros((6, T, n_out))
+    V[:, 1:, 0] = np.linspace(-0.5, 0.5, 6)[:, None] * (1 + t[1:])  # hull width (1 + t) for component 0
+    V[:, 1:, 1] = np.linspace(-1.0, 1.0, 6)[:, None]                # hull width 2 for component 1
+    return V, lower, upper
+
+
+def test_all_inside_and_width_ratios(case):
+    V, lower, upper = case
+    c = containment(V, lower, upper, names=("a", "b"))
+    assert c.all_inside and c.fraction_inside == 1.0 and c.trajectories_inside == 1.0
+    assert c.n_points == 6 * 5 * 2 and c.n_failed == 0 and c.worst_excess == 0.0 and c.worst_excess_index is None
+    # bounds of width 2(1 + t) and 4 against hulls of width (1 + t) and 2: ratio 2, t = 0 ignored
+    np.testing.assert_allclose(c.width_ratio_median, [2.0, 2.0])
+    np.testing.assert_allclose(c.width_ratio_max, [2.0, 2.0])
+    d = json.loads(json.dumps(c.to_dict()))
+    assert d["fraction_inside_per_component"] == {"a": 1.0, "b": 1.0}
+
+
+def test_violation_is_located_and_failed_rows_counted(case):
+    V, lower, upper = case
+    V = V.copy()
+    V[4, 3, 1] = 2.3         # 0.3 above a bound of width 4
+    V[2, 1, 0] = -2.1        # 0.1 below a bound of width 4 (t = 1)
+    V[5, 2, 0] = np.nan      # a failed sample: excluded, counted
+    c = containment(V, lower, upper)
+    assert c.n_samples == 6 and c.n_failed == 1 and c.failed_samples.tolist() == [5]
+    assert c.n_points == 5 * 5 * 2 and c.n_outside == 2
+    assert c.fraction_inside == pytest.approx(1 - 2 / 50)
+    np.testing.assert_allclose(c.fraction_inside_per_component, [1 - 1 / 25, 1 - 1 / 25])
+    assert c.trajectories_inside == pytest.approx(3 / 5)
+    assert c.worst_excess == pytest.approx(0.3) and c.worst_excess_index == (4, 3, 1)
+    assert c.worst_excess_relative == pytest.approx(0.3 / 4) and c.worst_excess_relative_index == (4, 3, 1)
+    assert c.fraction_inside_per_time[1] == pytest.approx(1 - 1 / 10)
+    assert not c.all_inside
+    json.dumps(c.to_dict())
+
+
+def test_zero_width_violation_and_tolerance(case):
+    V, lower, upper = case
+    V = V.copy()
+    V[0, 0, 0] = 1e-13  # outside the zero-width bound at t = 0
+    c = containment(V, lower, upper)
+    assert c.n_outside == 1 and c.worst_excess_relative == np.inf
+    V[0, 0, 0] = 0.0
+    V[1, 2, 1] = 2.0 * (1 + 1e-12)  # float-level excess: inside with a relative tolerance
+    assert containment(V, lower, upper).n_outside == 1
+    assert containment(V, lower, upper, rtol=1e-9).n_outside == 0
+
+
+def test_all_failed_and_bad_input(case):
+    V, lower, upper = case
+    c = containment(np.full_like(V, np.nan), lower, upper)
+    assert c.n_failed == 6 and c.n_points == 0 and np.isnan(c.fraction_inside)
+    with pytest.raises(ValueError, match="expected V"):
+        containment(V[0], lower, upper)
+    with pytest.raises(ValueError, match="finite"):
+        containment(V, lower * np.nan, upper)

@@ -1,0 +1,106 @@
+"""``sts-reach bench``: where the time goes, as JSON (SPEC section 6: speed and memory are measured
+here, not in timed tests). Quote medians and ratios: these machines are shared and noisy."""
+
+from __future__ import annotations
+
+import os
+import platform
+import resource
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+from scipy.integrate import solve_ivp
+
+from .config import RunConfig
+
+
+def _peak_rss_mib() -> dict[str, float]:
+    own = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+    children = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss / 1024
+    return {"this_process": round(own, 1), "largest_child": round(children, 1)}
+
+
+def _timed(fn, repeats: int = 1):
+    times, out = [], None
+    for _ in range(repeats):
+        start = (time.perf_counter(), time.process_time())
+        out = fn()
+        times.append((time.perf_counter() - start[0], time.process_time() - start[1]))
+    wall = float(np.median([t[0] for t in times]))
+    cpu = float(np.median([t[1] for t in times]))
+    return out, {"wall_s": round(wall, 3), "cpu_s": round(cpu, 3), "repeats": repeats}
+
+
+def scipy_baseline(config: RunConfig, n: int = 2) -> dict:
+    """Per-sample ``solve_ivp`` (DOP853, same tolerances) of [x; vec S], through the same compiled RHS."""
+    from sts_core import latin_hypercube
+
+    pr = config.problem
+    cl = pr.closed_loop
+    P = latin_hypercube(pr.box, n, 99)
+    y0 = np.concatenate([cl.x0, np.zeros(72)])
+    start = time.perf_counter()
+    nfev = 0
+    for p in P:
+        sol = solve_ivp(lambda t, y: cl.sensitivity_rhs(cl.schedule(np.array(t)), y[None], p[None])[0],
+                        (0.0, pr.tf), y0, method="DOP853", t_eval=pr.t_eval, rtol=pr.rtol, atol=pr.atol)
+        nfev += sol.nfev
+    per_sample = (time.perf_counter() - start) / n
+    return {"samples": n, "seconds_per_sample": round(per_sample, 3), "rhs_per_sample": nfev // n}
+
+
+def run_bench(samples: int = 500, workers: int | None = None, baseline_samples: int = 2,
+              pipeline: bool = True) -> dict:
+    from sts_core import integrate, latin_hypercube, paper_problem
+
+    config = RunConfig.from_dict({"sampling": {"samples": samples, "validation_samples": samples}})
+    out: dict = {"machine": {"cpus": os.cpu_count(), "python": platform.python_version(),
+                             "processor": platform.processor() or platform.machine()},
+                 "samples": samples, "stages": {}}
+
+    problem, t = _timed(lambda: paper_problem().closed_loop)
+    out["stages"]["reference and LQR"] = t
+    pr = config.problem
+    _ = pr.closed_loop
+    P = latin_hypercube(pr.box, samples, 2018)
+    integrate(pr.closed_loop, P[:2], pr.t_eval[:3])  # load the compiled kernels
+    sol, t = _timed(lambda: integrate(pr.closed_loop, P, pr.t_eval, rtol=pr.rtol, atol=pr.atol))
+    t.update({"samples_per_s": round(samples / t["wall_s"], 1), "steps": sol.n_steps,
+              "rejected_steps": sol.n_rejected, "rhs_evaluations_per_sample": sol.n_rhs})
+    out["stages"]["sensitivity integration (in-process, all cores)"] = t
+    _, t = _timed(lambda: integrate(pr.closed_loop, P, pr.t_eval, sensitivities=False, rtol=pr.rtol, atol=pr.atol))
+    out["stages"]["simulation without sensitivities (in-process)"] = t
+
+    base = scipy_baseline(config, baseline_samples)
+    per_sample = out["stages"]["sensitivity integration (in-process, all cores)"]["wall_s"] / samples
+    base["speedup_batched_vs_per_sample"] = round(base["seconds_per_sample"] / per_sample, 1)
+    out["baseline_solve_ivp"] = base
+
+    if pipeline:
+        from distributed import Client, LocalCluster
+
+        from .executors import DaskExecutor
+        from .pipeline import run_analysis
+        from .reporting import report_from_store
+
+        n_workers = workers or os.cpu_count() or 1
+        with tempfile.TemporaryDirectory() as tmp, \
+                LocalCluster(n_workers=n_workers, threads_per_worker=1, host="127.0.0.1",
+                             dashboard_address=None, env={"NUMBA_NUM_THREADS": "1"}) as cluster, \
+                Client(cluster) as client:
+            start = time.perf_counter()
+            record = run_analysis(config, Path(tmp) / "bench.zarr", DaskExecutor(client, show_progress=False),
+                                  log=lambda m: None)
+            analysis = time.perf_counter() - start
+            start = time.perf_counter()
+            report_from_store(Path(tmp) / "bench.zarr", Path(tmp) / "report")
+            report = time.perf_counter() - start
+            size = sum(f.stat().st_size for f in (Path(tmp) / "bench.zarr").rglob("*") if f.is_file())
+        out["pipeline"] = {"workers": n_workers, "phases_s": record.timings, "report_s": round(report, 3),
+                           "total_s": round(analysis + report, 3), "store_MiB": round(size / 2**20, 1),
+                           "vertices": record.vertices, "falsification": record.falsification}
+        out["pipeline"]["ratio_to_paper_5.9h"] = round(5.9 * 3600 / out["pipeline"]["total_s"], 1)
+    out["peak_rss_MiB"] = _peak_rss_mib()
+    return out
