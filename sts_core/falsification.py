@@ -21,10 +21,21 @@ would always be dominated by the entries with the narrowest intervals (all of th
 t0, where J_F(t0; p) = 0 for every p). J(p) = min_{t,i,j} m_ij(t; p) (``objective="min"``) or its
 smooth lower bound −τ log Σ exp(−m/τ) (``objective="softmin"``).
 
-Optimiser: L-BFGS-B on the box normalised to [0, 1]^n_p, with a forward-difference gradient that costs
-ONE batched call of 1 + n_p parameter vectors (for the STS closed loop a batch of 13 costs about the
-wall time of one sample, so a gradient is nearly free). Derivative-free methods (Powell, Nelder–Mead)
-are available through ``method`` for comparison; they make many sequential single-sample calls.
+Optimiser: L-BFGS-B on the soft-min (the defaults), on the box normalised to [0, 1]^n_p, with a
+forward-difference gradient that costs ONE batched call of 1 + n_p parameter vectors. Figures behind
+the choice (STS closed loop, bounds from 500 samples, 3 Latin-hypercube starts, one numba thread; a
+call of 1 sample takes 0.25 s, of 13 samples 0.40 s):
+
+    method, objective        budget                      J_best per start (normalised)   time/start
+    L-BFGS-B, soft-min       20 batched calls (260 p)    −0.74  −0.82  −0.53             8.8–9.5 s
+    L-BFGS-B, hard min       14–20 calls (stops at kinks) −0.56  −0.84  −0.36             8.0–10.2 s
+    Powell, soft-min         40 calls of 1 p             −0.18  −0.46  −0.17             11.5–12.0 s
+    Nelder–Mead, soft-min    40 calls of 1 p             −0.016 −0.30  −0.05             12.1–15.1 s
+
+and on the closed-form test system (8 starts, a planted violation): soft-min L-BFGS-B reached
+J ≤ −0.24 from all 8 starts in 2–7 calls, hard-min L-BFGS-B stalled at J ≥ −0.06 from 4 of 8 (the
+hard min is flat near 0 wherever some entry touches its bound at some t). Powell and Nelder–Mead stay
+available through ``method``.
 """
 
 from __future__ import annotations
@@ -302,12 +313,15 @@ def _box_arrays(box) -> tuple[np.ndarray, np.ndarray]:
 
 
 def falsify(sensitivity_fn: SensitivityFn, starts: np.ndarray | Callable[[int], np.ndarray], S_lower: np.ndarray,
-            S_upper: np.ndarray, box, max_rounds: int = 3, **search_options) -> Falsification:
+            S_upper: np.ndarray, box, max_rounds: int = 3, map_starts: Callable | None = None,
+            **search_options) -> Falsification:
     """Multi-start falsification: search from every start (:func:`local_search`, run serially here; each
     is an independent task), widen the bounds with every sensitivity found outside them, repeat until a
     round finds no violation or after ``max_rounds``.
 
     ``starts`` (k, n_p), or a callable round → (k, n_p); ``box`` has ``.lower``/``.upper`` or is a pair.
+    ``map_starts(starts, S_lower, S_upper)`` → one :class:`LocalSearchResult` per start runs the searches
+    elsewhere (e.g. as Dask tasks); by default they run here, one after the other.
     """
     t0 = time.perf_counter()
     lo, up = _box_arrays(box)
@@ -317,7 +331,10 @@ def falsify(sensitivity_fn: SensitivityFn, starts: np.ndarray | Callable[[int], 
     for r in range(int(max_rounds)):
         st = np.atleast_2d(np.asarray(starts(r) if callable(starts) else starts, dtype=float))
         t_round = time.perf_counter()
-        results = tuple(local_search(sensitivity_fn, s, L, U, lo, up, **search_options) for s in st)
+        if map_starts is None:
+            results = tuple(local_search(sensitivity_fn, s, L, U, lo, up, **search_options) for s in st)
+        else:
+            results = tuple(map_starts(st, L, U))
         violated = [res for res in results if res.violated]
         # Widen with every evaluated sensitivity (entries inside the bounds change nothing): the new
         # bounds are the sampled bounds over P_b ∪ every point the searches evaluated.

@@ -46,8 +46,7 @@ def _accelerations(x, p, x_hat, u_hat, K, M, Minv, A, b, u, a):
         a[r] = Minv[r, 0] * b[0] + Minv[r, 1] * b[1] + Minv[r, 2] * b[2]
 
 
-@njit(parallel=True, cache=True)
-def closed_loop_rhs(X, P, x_hat, u_hat, K, out):
+def _closed_loop_rhs(X, P, x_hat, u_hat, K, out):
     """out[i] = f_cl(t, X[i], P[i]) for the batch; x_hat, u_hat, K at the stage time."""
     for i in prange(X.shape[0]):
         M, Minv, A = np.empty((3, 3)), np.empty((3, 3)), np.zeros((3, 4))  # A has structural zeros
@@ -58,8 +57,7 @@ def closed_loop_rhs(X, P, x_hat, u_hat, K, out):
             out[i, 3 + r] = a[r]
 
 
-@njit(parallel=True, cache=True)
-def closed_loop_sensitivity_rhs(Y, P, x_hat, u_hat, K, out):
+def _closed_loop_sensitivity_rhs(Y, P, x_hat, u_hat, K, out):
     """out[i] = [f_cl; vec(Ṡ)] for Y[i] = [x; vec(S)] (S row-major 6×12), `eq:sensitivity system`."""
     for i in prange(Y.shape[0]):
         M, Minv, A = np.empty((3, 3)), np.empty((3, 3)), np.zeros((3, 4))  # A has structural zeros
@@ -86,3 +84,23 @@ def closed_loop_sensitivity_rhs(Y, P, x_hat, u_hat, K, out):
                 for k in range(6):
                     acc += jx[r, k] * Y[i, 6 + 12 * k + c]
                 out[i, 42 + 12 * r + c] = acc
+
+
+# Each kernel twice: threaded over the batch (prange) and serial. Small batches go serial: numba's
+# OpenMP workers spin-wait, and on a loaded machine a threaded call on a handful of samples was
+# measured up to 400x slower than the serial one (0.25 s → 95 s per integration).
+PARALLEL_MIN_BATCH = 64
+_rhs_parallel = njit(parallel=True, cache=True)(_closed_loop_rhs)
+_rhs_serial = njit(cache=True)(_closed_loop_rhs)
+_sens_parallel = njit(parallel=True, cache=True)(_closed_loop_sensitivity_rhs)
+_sens_serial = njit(cache=True)(_closed_loop_sensitivity_rhs)
+
+
+def closed_loop_rhs(X, P, x_hat, u_hat, K, out):
+    """out[i] = f_cl(t, X[i], P[i]) for the batch (threaded for large batches)."""
+    (_rhs_parallel if len(X) >= PARALLEL_MIN_BATCH else _rhs_serial)(X, P, x_hat, u_hat, K, out)
+
+
+def closed_loop_sensitivity_rhs(Y, P, x_hat, u_hat, K, out):
+    """out[i] = [f_cl; vec(Ṡ)] for the batch (threaded for large batches)."""
+    (_sens_parallel if len(Y) >= PARALLEL_MIN_BATCH else _sens_serial)(Y, P, x_hat, u_hat, K, out)

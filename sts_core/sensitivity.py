@@ -37,8 +37,7 @@ class Status(IntEnum):
     MAX_STEPS = 3
 
 
-@njit(parallel=True, cache=True)
-def _stage_state(Y, K, coeffs, n_stages, h, out):
+def _stage_state_impl(Y, K, coeffs, n_stages, h, out):
     """out = Y + h Σ_{j<n_stages} coeffs[j] K[:, j] (one pass, no temporaries); K is (n, stages, width)."""
     for i in prange(Y.shape[0]):
         for c in range(Y.shape[1]):
@@ -52,8 +51,7 @@ def _stage_state(Y, K, coeffs, n_stages, h, out):
             out[i, c] += Y[i, c]
 
 
-@njit(parallel=True, cache=True)
-def _error_norms(Y, Y_new, K, e5, e3, use_e3, h, rtol, atol, out):
+def _error_norms_impl(Y, Y_new, K, e5, e3, use_e3, h, rtol, atol, out):
     """Per-sample error norm of the pair (RMS over components, scaled by atol + rtol max(|Y|, |Y_new|));
     DOP853's combined 5th/3rd-order estimate when use_e3. inf where non-finite."""
     n_c = Y.shape[1]
@@ -76,6 +74,21 @@ def _error_norms(Y, Y_new, K, e5, e3, use_e3, h, rtol, atol, out):
         else:
             norm = abs(h) * np.sqrt(s5 / n_c)
         out[i] = norm if np.isfinite(norm) else np.inf
+
+
+_stage_state_parallel = njit(parallel=True, cache=True)(_stage_state_impl)
+_stage_state_serial = njit(cache=True)(_stage_state_impl)
+_error_norms_parallel = njit(parallel=True, cache=True)(_error_norms_impl)
+_error_norms_serial = njit(cache=True)(_error_norms_impl)
+_PARALLEL_MIN_BATCH = 64  # below: serial loops (numba's OpenMP workers spin-wait on a loaded machine)
+
+
+def _stage_state(Y, *args):
+    (_stage_state_parallel if len(Y) >= _PARALLEL_MIN_BATCH else _stage_state_serial)(Y, *args)
+
+
+def _error_norms(Y, *args):
+    (_error_norms_parallel if len(Y) >= _PARALLEL_MIN_BATCH else _error_norms_serial)(Y, *args)
 
 
 @dataclass(frozen=True)

@@ -88,7 +88,7 @@ def run_bench(samples: int = 500, workers: int | None = None, baseline_samples: 
         n_workers = workers or os.cpu_count() or 1
         with tempfile.TemporaryDirectory() as tmp, \
                 LocalCluster(n_workers=n_workers, threads_per_worker=1, host="127.0.0.1",
-                             dashboard_address=None, env={"NUMBA_NUM_THREADS": "1"}) as cluster, \
+                             dashboard_address=None) as cluster, \
                 Client(cluster) as client:
             start = time.perf_counter()
             record = run_analysis(config, Path(tmp) / "bench.zarr", DaskExecutor(client, show_progress=False),

@@ -23,7 +23,7 @@ def _executor(args):
     else:
         workers = args.workers or os.cpu_count() or 1
         cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True, host="127.0.0.1",
-                               dashboard_address="127.0.0.1:0", env={"NUMBA_NUM_THREADS": "1"})
+                               dashboard_address="127.0.0.1:0")
         client = Client(cluster)
     print(f"dask: {len(client.scheduler_info()['workers'])} worker(s) at {client.scheduler.address}; "
           f"dashboard {client.dashboard_link}", file=sys.stderr)

@@ -197,7 +197,7 @@ def _validate(cfg: dict) -> dict:
     _bool(cfg, "sampling", "corners")
     f = cfg["falsification"]
     _bool(cfg, "falsification", "enabled")
-    for key in ("starts", "max_rounds", "max_iterations"):
+    for key in ("starts", "max_rounds", "max_iterations", "max_calls"):
         _number(cfg, "falsification", key, integer=True, minimum=1)
     _number(cfg, "falsification", "seed", integer=True, minimum=0)
     if cfg["integration"]["method"] not in ("dop853", "dopri5"):

@@ -20,11 +20,12 @@ import xarray as xr
 
 from sts_core import latin_hypercube, output_sensitivity, zeta
 from sts_core.bounds import sampled_bounds
+from sts_core.falsification import Falsification, falsify
 from sts_core.overapprox import OverApproximation, over_approximate
 from storage.store import Store, make_dataset
 
 from .config import RunConfig
-from .tasks import outputs_and_inputs, run_chunk, simulate_vertices
+from .tasks import falsification_start, outputs_and_inputs, run_chunk, simulate_vertices
 
 SYSTEMS = (("x", "state", slice(0, 6)), ("y", "output", slice(6, 10)), ("u", "input", slice(10, 14)))
 VERTEX_CHUNK = 256
@@ -164,8 +165,15 @@ def run_analysis(config: RunConfig, store_path: str | Path, executor, log=print)
         record.timings.setdefault("chunk seconds", 0.0)
         record.timings["chunk seconds"] = round(record.timings["chunk seconds"] + r["seconds"], 3)
 
-    if store.has_group("bounds") and not any(pending.values()):
-        log("bounds: already in the store (written last and whole), nothing to recompute")
+    done = store.has_group("bounds") and not any(pending.values())
+    wants_falsification = config["falsification"]["enabled"]
+    if done and (store.has_group("falsified") or not wants_falsification):
+        log("bounds: already in the store (each group is written last and whole); nothing to recompute")
+        return record
+    if done:
+        bounds_ds = store.open("bounds").load()
+        bounds = {sym: (bounds_ds[f"S_{sym}_lower"].values, bounds_ds[f"S_{sym}_upper"].values) for sym, _, _ in SYSTEMS}
+        falsification_phase(config, store, executor, bounds, record, log)
         return record
 
     start = time.perf_counter()
@@ -190,4 +198,50 @@ def run_analysis(config: RunConfig, store_path: str | Path, executor, log=print)
     store.write_group("bounds", bounds_dataset(pr.t_eval, bounds, oa),
                       attrs={"failed_samples": n_failed, "vertices": json.dumps(record.vertices),
                              "timings": json.dumps(record.timings)})
+    if wants_falsification:
+        falsification_phase(config, store, executor, bounds, record, log)
     return record
+
+
+def falsification_record(result: Falsification) -> dict:
+    """What the report and the store keep of a falsification: per round J_F(t) and the time."""
+    return {
+        "converged": result.converged, "time": result.time, "n_samples": result.n_samples,
+        "rounds": [{"J_F_t": r.J_F_t.tolist(), "time": r.time, "time_per_time_step": r.time_per_time_step,
+                    "J_best": r.J_best.tolist(), "start_times": r.start_times.tolist(),
+                    "n_violating": r.n_violating, "n_failed": r.n_failed, "n_widened": r.n_widened}
+                   for r in result.rounds],
+    }
+
+
+def falsification_phase(config: RunConfig, store: Store, executor, bounds: dict, record: RunRecord, log) -> None:
+    """Search the box for sensitivities of [S^x; S^y; S^u] outside the sampled bounds (the paper's J_F,
+    over every time at once), widen them, and redo Proposition 1 into the ``falsified`` group."""
+    start = time.perf_counter()
+    pr = config.problem
+    f = config["falsification"]
+    S_lower, S_upper = stack_bounds(bounds)
+    cfg_json = config.to_json()
+
+    def starts(r: int) -> np.ndarray:
+        return latin_hypercube(pr.box, f["starts"], f["seed"] + r)
+
+    def map_starts(st, L, U):
+        return executor.map(falsification_start, [(cfg_json, s, L, U) for s in st], label="falsification")
+
+    result = falsify(None, starts, S_lower, S_upper, pr.box, max_rounds=f["max_rounds"], map_starts=map_starts)
+    rec = falsification_record(result)
+    n_widened = int(np.sum((result.S_lower < S_lower) | (result.S_upper > S_upper)))
+    rec["n_widened_entries"] = n_widened
+    rec["n_entries"] = int(S_lower.size)
+    log(f"falsification: {sum(r['n_violating'] for r in rec['rounds'])} violating sample(s), "
+        f"{n_widened} of {S_lower.size} bound entries widened, converged: {result.converged}")
+    record.phase("falsification", start)
+    start = time.perf_counter()
+    widened = {sym: (result.S_lower[:, sl], result.S_upper[:, sl]) for sym, _, sl in SYSTEMS}
+    oa = over_approximate(result.S_lower, result.S_upper, pr.box.lower, pr.box.upper,
+                          vertex_evaluator(config, executor, record))
+    rec["vertices"] = {"distinct": oa.n_vertices, "naive": oa.n_naive}
+    record.falsification = {k: v for k, v in rec.items() if k != "rounds"}
+    record.phase("falsified over-approximation", start)
+    store.write_group("falsified", bounds_dataset(pr.t_eval, widened, oa), attrs={"record": json.dumps(rec)})

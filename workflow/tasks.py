@@ -76,3 +76,35 @@ def simulate_vertices(config_json: str, vertices: np.ndarray, threads: int | Non
         bad = vertices[sol.status != 0]
         raise RuntimeError(f"closed-loop simulation failed at {len(bad)} vertex parameter vector(s), e.g. {bad[0].tolist()}")
     return sol.x
+
+
+def stacked_sensitivities(config_json: str, P: np.ndarray) -> np.ndarray:
+    """[S^x; S^y; S^u] (k, T, 14, 12) at parameters P (k, 12): what falsification searches over.
+
+    NaN rows for a failed integration (falsification records them and goes on).
+    """
+    from sts_core import output_sensitivity
+
+    config = load_config(config_json)
+    cl = config.problem.closed_loop
+    sol = simulate(config, P, sensitivities=True)
+    S_y = output_sensitivity(sol.x, sol.S_x, P[:, None, :])
+    S_u = cl.input_sensitivity(cl.schedule(config.problem.t_eval), sol.S_x)
+    S = np.concatenate([sol.S_x, S_y, S_u], axis=2)
+    S[sol.status != 0] = np.nan
+    return S
+
+
+def falsification_start(config_json: str, start: np.ndarray, S_lower: np.ndarray, S_upper: np.ndarray,
+                        threads: int | None = 1):
+    """One multi-start local search of the falsification (a task): see :func:`sts_core.falsification.local_search`."""
+    from functools import partial
+
+    from sts_core.falsification import local_search
+
+    limit_threads(threads)
+    config = load_config(config_json)
+    f = config["falsification"]
+    box = config.problem.box
+    return local_search(partial(stacked_sensitivities, config_json), start, S_lower, S_upper, box.lower, box.upper,
+                        maxiter=f["max_iterations"], max_calls=f["max_calls"])
