@@ -1,5 +1,6 @@
 """sts_core — pure numerics of sts-reach: the three-link STS model, planning, allocation, LQR, the
-closed loop and batched sensitivity integration. NumPy in, NumPy out; no I/O, no Dask."""
+closed loop, batched sensitivity integration, and the generic reachability engine (sampled bounds,
+Proposition 1, falsification, validation). NumPy in, NumPy out; no I/O, no Dask."""
 
 from .closed_loop import STSClosedLoop
 from .com import output_sensitivity, zeta, zeta_and_jacobians
@@ -13,8 +14,16 @@ from .reference import Reference, TabulatedReference
 from .sensitivity import Solution, Status, integrate
 from .system import ParametricSystem
 from .allocation import allocate
+from .bounds import sampled_bounds, widen_bounds
+from .claims import Claim, headline_claims
+from .falsification import Falsification, LocalSearchResult, falsification_cost, falsify, local_search
+from .overapprox import OverApproximation, distinct_vertices, over_approximate, proposition1, vertex_parameters
+from .validation import Containment, containment
 
 __all__ = [
+    "Claim", "Containment", "Falsification", "LocalSearchResult", "OverApproximation", "containment",
+    "distinct_vertices", "falsification_cost", "falsify", "headline_claims", "local_search", "over_approximate",
+    "proposition1", "sampled_bounds", "vertex_parameters", "widen_bounds",
     "INPUT_NAMES", "INPUT_UNITS", "LQRGain", "MotionPlan", "OUTPUT_NAMES", "OUTPUT_UNITS", "PARAM_NAMES",
     "PARAM_UNITS", "ParameterBox", "ParametricSystem", "Reference", "STATE_NAMES", "STATE_UNITS",
     "STSClosedLoop", "STSProblem", "Solution", "Status", "TabulatedReference", "allocate", "authors_data",
