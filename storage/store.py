@@ -13,6 +13,7 @@ Every Zarr call of the project is in this package. Rules it keeps:
 from __future__ import annotations
 
 import json
+import os
 import shutil
 from dataclasses import dataclass
 from pathlib import Path
@@ -101,10 +102,18 @@ class Store:
                     f"{config_hash}); it is left untouched. Differences:\n  " + "\n  ".join(diff)
                     + "\nUse another --store path, or the store's own configuration.")
             return cls(path, config, config_hash)
-        root = zarr.open_group(path, mode="w-", zarr_format=3)
+        # Made under a temporary name and renamed: a run killed here leaves no half-made store.
+        tmp = path.with_name(path.name + f".partial-{os.getpid()}")
+        shutil.rmtree(tmp, ignore_errors=True)
+        root = zarr.open_group(tmp, mode="w-", zarr_format=3)
         root.attrs.update({"config": json.dumps(config, sort_keys=True), "config_hash": config_hash,
                            "sts_reach_version": version, "schema_version": SCHEMA_VERSION,
                            "title": "sts-reach: sensitivity-based reachability of the sit-to-stand movement"})
+        try:
+            tmp.rename(path)
+        except OSError:  # another process created it meanwhile: open theirs (and check it)
+            shutil.rmtree(tmp, ignore_errors=True)
+            return cls.open_or_create(path, config, config_hash, version)
         return cls(path, config, config_hash)
 
     def _group_exists(self, group: str) -> bool:
@@ -153,7 +162,10 @@ class Store:
         ds.attrs.update({"chunk_size": chunk_size, "n_chunks": n_chunks})
         ds["chunk_complete"].encoding["fill_value"] = 0
         ds["status"].encoding["fill_value"] = -1
-        ds.to_zarr(self.path, group=group, compute=False, mode="w-", **_ZARR)
+        tmp = f"{group}.partial"
+        shutil.rmtree(self.path / tmp, ignore_errors=True)
+        ds.to_zarr(self.path, group=tmp, compute=False, mode="w-", **_ZARR)
+        (self.path / tmp).rename(self.path / group)  # whole template or none
 
     def chunk_slice(self, group: str, chunk: int) -> slice:
         attrs = self.group_attrs(group)
@@ -231,4 +243,11 @@ def _after_chunk_data_hook(store: Store, group: str, chunk: int) -> None:
     import os
 
     if os.environ.get("STS_REACH_DIE_AFTER_CHUNK_DATA") == f"{group}:{chunk}":
+        once = os.environ.get("STS_REACH_DIE_ONCE_FILE")
+        if once:  # die only the first time (a worker that a nanny restarts must then succeed)
+            try:
+                fd = os.open(once, os.O_CREAT | os.O_EXCL | os.O_WRONLY)
+            except FileExistsError:
+                return
+            os.close(fd)
         os._exit(99)

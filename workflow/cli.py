@@ -33,6 +33,7 @@ def _executor(args):
 def cmd_run(args) -> int:
     from .config import ConfigError, RunConfig
     from .pipeline import run_analysis
+    from storage.lock import StoreLocked
     from storage.store import StoreError
 
     try:
@@ -44,7 +45,7 @@ def cmd_run(args) -> int:
     executor, client, cluster = _executor(args) if not args.serial else (_serial(), None, None)
     try:
         record = run_analysis(config, args.store, executor, log=lambda m: print(m, file=sys.stderr))
-    except StoreError as exc:
+    except (StoreError, StoreLocked) as exc:
         print(f"sts-reach: {exc}", file=sys.stderr)
         return 3
     finally:

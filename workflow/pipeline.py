@@ -22,6 +22,7 @@ from sts_core import latin_hypercube, output_sensitivity, zeta
 from sts_core.bounds import sampled_bounds
 from sts_core.falsification import Falsification, falsify
 from sts_core.overapprox import OverApproximation, over_approximate
+from storage.lock import RunLock
 from storage.store import Store, make_dataset
 
 from .config import RunConfig
@@ -142,7 +143,14 @@ def bounds_dataset(t: np.ndarray, bounds: dict, oa: OverApproximation) -> xr.Dat
 
 
 def run_analysis(config: RunConfig, store_path: str | Path, executor, log=print) -> RunRecord:
-    """The paper's analysis into ``store_path``; resumes whatever is already there."""
+    """The paper's analysis into ``store_path``; resumes whatever is already there. One run at a time
+    per store (a lock that a dead run does not leave behind)."""
+    store = open_store(config, store_path)
+    with RunLock(store.path):
+        return _run_analysis(config, store_path, executor, log)
+
+
+def _run_analysis(config: RunConfig, store_path: str | Path, executor, log) -> RunRecord:
     record = RunRecord()
     start = time.perf_counter()
     store = open_store(config, store_path)

@@ -1,0 +1,95 @@
+"""A run lock on a store: one writer at a time, and a dead run never leaves the store locked.
+
+The lock is a file created atomically (O_EXCL) in the store, holding the owner's host, pid and a
+heartbeat time that the owner refreshes. Another run refuses while the owner is alive: on the same
+host, while its pid exists; on another host (a shared file system), while its heartbeat is fresh. A
+lock whose owner is dead (or whose heartbeat is older than ``stale_after``) is taken over.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import socket
+import threading
+import time
+from pathlib import Path
+
+LOCK_NAME = ".sts-reach.lock"
+
+
+class StoreLocked(RuntimeError):
+    """Another live run holds the store."""
+
+
+def _pid_alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        return True
+    return True
+
+
+class RunLock:
+    def __init__(self, store_path: str | Path, heartbeat: float = 10.0, stale_after: float = 120.0):
+        self.path = Path(store_path) / LOCK_NAME
+        self.heartbeat = heartbeat
+        self.stale_after = stale_after
+        self._stop = threading.Event()
+        self._thread: threading.Thread | None = None
+        self._me = {"host": socket.gethostname(), "pid": os.getpid()}
+
+    def _holder(self) -> dict | None:
+        try:
+            return json.loads(self.path.read_text())
+        except (FileNotFoundError, json.JSONDecodeError):
+            return None
+
+    def _is_live(self, holder: dict) -> bool:
+        if holder.get("host") == self._me["host"]:
+            return _pid_alive(int(holder.get("pid", -1)))
+        return time.time() - float(holder.get("heartbeat", 0)) < self.stale_after
+
+    def _write(self, mode: int) -> None:
+        fd = os.open(self.path, mode, 0o644)
+        with os.fdopen(fd, "w") as fh:
+            json.dump({**self._me, "heartbeat": time.time()}, fh)
+
+    def acquire(self) -> None:
+        for _ in range(3):
+            try:
+                self._write(os.O_WRONLY | os.O_CREAT | os.O_EXCL)
+                break
+            except FileExistsError:
+                holder = self._holder()
+                if holder is not None and self._is_live(holder):
+                    raise StoreLocked(
+                        f"{self.path.parent}: another sts-reach run (host {holder.get('host')}, pid {holder.get('pid')}) "
+                        "is writing this store; wait for it to finish or use another --store") from None
+                self.path.unlink(missing_ok=True)  # a dead run's lock
+        else:
+            raise StoreLocked(f"{self.path.parent}: could not take the run lock")
+        self._thread = threading.Thread(target=self._beat, daemon=True)
+        self._thread.start()
+
+    def _beat(self) -> None:
+        while not self._stop.wait(self.heartbeat):
+            if self._mine(self._holder()):
+                self._write(os.O_WRONLY | os.O_TRUNC)
+
+    def _mine(self, holder: dict | None) -> bool:
+        return bool(holder) and holder.get("host") == self._me["host"] and holder.get("pid") == self._me["pid"]
+
+    def release(self) -> None:
+        self._stop.set()
+        if self._mine(self._holder()):
+            self.path.unlink(missing_ok=True)
+
+    def __enter__(self) -> "RunLock":
+        self.acquire()
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.release()

@@ -1,0 +1,182 @@
+"""Faults (issue 5): a real multi-process cluster, a killed worker, a task dying between a chunk's
+data and its completion record, a killed run, a concurrent run, a damaged chunk, a failed sample."""
+
+import json
+import os
+import signal
+import socket
+import subprocess
+import sys
+import time
+
+import numpy as np
+import pytest
+import xarray as xr
+
+from storage.lock import LOCK_NAME
+
+from .conftest import sts_reach
+
+
+def _open(store, group):
+    return xr.open_zarr(store, group=group, consolidated=False)
+
+
+def _bounds_equal(a, b):
+    A, B = _open(a, "bounds").load(), _open(b, "bounds").load()
+    for name in A.data_vars:
+        np.testing.assert_array_equal(A[name].values, B[name].values, err_msg=name)
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+@pytest.fixture(scope="module")
+def reference_store(tmp_path_factory):
+    """An uninterrupted serial run of the small configuration: what every faulty run must equal."""
+    from .conftest import SMALL
+
+    tmp = tmp_path_factory.mktemp("reference")
+    config = tmp / "small.toml"
+    config.write_text(SMALL)
+    sts_reach("run", "--config", str(config), "--store", str(tmp / "ref.zarr"), "--serial", "--no-report")
+    return tmp / "ref.zarr"
+
+
+class ProcessCluster:
+    """`dask scheduler` and `dask worker` processes on 127.0.0.1, as the deploy recipe starts them."""
+
+    def __init__(self, n_workers: int, env: dict | None = None):
+        self.port = _free_port()
+        self.address = f"tcp://127.0.0.1:{self.port}"
+        bin_dir = os.path.dirname(sys.executable)
+        dask = os.path.join(bin_dir, "dask")
+        full_env = {**os.environ, **(env or {})}
+        self.scheduler = subprocess.Popen([dask, "scheduler", "--host", "127.0.0.1", "--port", str(self.port),
+                                           "--dashboard-address", "127.0.0.1:0"], env=full_env,
+                                          stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+        time.sleep(2)
+        self.workers = [subprocess.Popen([dask, "worker", self.address, "--nthreads", "1", "--host", "127.0.0.1",
+                                          "--no-nanny"], env=full_env, stdout=subprocess.DEVNULL,
+                                         stderr=subprocess.DEVNULL) for _ in range(n_workers)]
+        from distributed import Client
+
+        with Client(self.address, timeout=60) as client:
+            client.wait_for_workers(n_workers, timeout=120)
+
+    def close(self):
+        for p in [*self.workers, self.scheduler]:
+            if p.poll() is None:
+                p.kill()
+            p.wait()
+
+
+def test_multi_process_cluster_gives_identical_bounds(tmp_path, small_config, reference_store):
+    cluster = ProcessCluster(2)
+    try:
+        store = tmp_path / "cluster.zarr"
+        sts_reach("run", "--config", str(small_config), "--store", str(store), "--scheduler", cluster.address,
+                  "--no-report")
+    finally:
+        cluster.close()
+    _bounds_equal(store, reference_store)
+
+
+def test_killed_worker_loses_nothing(tmp_path, small_config, reference_store):
+    cluster = ProcessCluster(2)
+    store = tmp_path / "killed-worker.zarr"
+    try:
+        run = subprocess.Popen([sys.executable, "-m", "workflow.cli", "run", "--config", str(small_config), "--store",
+                                str(store), "--scheduler", cluster.address, "--no-report"],
+                               stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+        deadline = time.time() + 300
+        while time.time() < deadline:  # kill a worker once the first chunk is complete, mid-run
+            try:
+                if _open(store, "samples").chunk_complete.values.sum() >= 1:
+                    break
+            except Exception:
+                pass
+            time.sleep(0.2)
+        cluster.workers[0].send_signal(signal.SIGKILL)
+        out, err = run.communicate(timeout=600)
+        assert run.returncode == 0, err[-3000:]
+    finally:
+        cluster.close()
+    assert np.all(_open(store, "samples").chunk_complete.values == 1)
+    _bounds_equal(store, reference_store)
+
+
+def test_task_dying_between_data_and_record_is_recomputed(tmp_path, small_config, reference_store):
+    """The worker process exits (os._exit) after writing samples chunk 1's data, before its record;
+    the scheduler reruns the task on the other worker."""
+    cluster = ProcessCluster(2, env={"STS_REACH_DIE_AFTER_CHUNK_DATA": "samples:1",
+                                     "STS_REACH_DIE_ONCE_FILE": str(tmp_path / "died-once")})
+    store = tmp_path / "died.zarr"
+    try:
+        sts_reach("run", "--config", str(small_config), "--store", str(store), "--scheduler", cluster.address,
+                  "--no-report")
+    finally:
+        cluster.close()
+    assert (tmp_path / "died-once").exists()
+    _bounds_equal(store, reference_store)
+
+
+def test_killed_run_at_a_random_point_resumes(tmp_path, small_config, reference_store):
+    store = tmp_path / "killed-run.zarr"
+    rng = np.random.default_rng(int(time.time()))
+    delay = float(rng.uniform(4.0, 12.0))
+    run = subprocess.Popen([sys.executable, "-m", "workflow.cli", "run", "--config", str(small_config), "--store",
+                            str(store), "--serial", "--no-report"], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    time.sleep(delay)
+    run.send_signal(signal.SIGKILL)
+    run.wait()
+    missing = {}
+    if (store / "samples" / "zarr.json").exists():
+        for group in ("samples", "validation"):
+            if (store / group / "zarr.json").exists():
+                missing[group] = int((_open(store, group).chunk_complete.values == 0).sum())
+    resumed = json.loads(sts_reach("run", "--config", str(small_config), "--store", str(store), "--serial",
+                                   "--no-report").stdout)
+    for group, n in missing.items():  # only what was missing is recomputed
+        assert resumed["computed_chunks"][group] == n, (delay, missing, resumed)
+    _bounds_equal(store, reference_store)
+
+
+def test_concurrent_run_is_refused_and_a_dead_runs_lock_is_not(tmp_path, small_config):
+    store = tmp_path / "locked.zarr"
+    first = subprocess.Popen([sys.executable, "-m", "workflow.cli", "run", "--config", str(small_config), "--store",
+                              str(store), "--serial", "--no-report"], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    deadline = time.time() + 120
+    while not (store / LOCK_NAME).exists() and time.time() < deadline:
+        time.sleep(0.1)
+    second = sts_reach("run", "--config", str(small_config), "--store", str(store), "--serial", "--no-report", check=False)
+    assert second.returncode == 3 and "another sts-reach run" in second.stderr
+    first.send_signal(signal.SIGKILL)  # dies holding the lock
+    first.wait()
+    assert (store / LOCK_NAME).exists()
+    sts_reach("run", "--config", str(small_config), "--store", str(store), "--serial", "--no-report")
+    assert not (store / LOCK_NAME).exists()
+
+
+def test_damaged_chunk_is_reported_and_recomputed(tmp_path, small_config, reference_store):
+    import shutil
+
+    store = tmp_path / "damaged.zarr"
+    shutil.copytree(reference_store, store)
+    chunk_files = sorted((store / "samples" / "S_x" / "c").rglob("*"))
+    chunk_files = [f for f in chunk_files if f.is_file()]
+    chunk_files[1].unlink()  # a deleted chunk file
+    x_files = [f for f in sorted((store / "samples" / "x" / "c").rglob("*")) if f.is_file()]
+    x_files[2].write_bytes(x_files[2].read_bytes()[:10])  # a truncated one
+    status = sts_reach("status", "--store", str(store), check=False)
+    assert status.returncode == 1
+    report = json.loads(status.stdout)
+    assert report["groups"]["samples"]["damaged"] == [1, 2]
+    resumed = json.loads(sts_reach("run", "--config", str(small_config), "--store", str(store), "--serial",
+                                   "--no-report").stdout)
+    assert resumed["computed_chunks"]["samples"] == 2
+    _bounds_equal(store, reference_store)
+    assert json.loads(sts_reach("status", "--store", str(store)).stdout)["complete"]
