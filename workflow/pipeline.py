@@ -48,6 +48,7 @@ class RunRecord:
     failed_samples: int = 0
     vertices: dict[str, int] = field(default_factory=dict)
     falsification: dict | None = None
+    task_summaries: list[dict] = field(default_factory=list, repr=False)
 
     def phase(self, name: str, start: float) -> None:
         self.timings[name] = round(time.perf_counter() - start, 3)
@@ -169,9 +170,7 @@ def _run_analysis(config: RunConfig, store_path: str | Path, executor, log) -> R
     tasks = [(str(store.path), config.to_json(), g, c) for g, chunks in pending.items() for c in chunks]
     results = executor.map(run_chunk, tasks, label="integrations")
     record.phase("integrations", start)
-    for r in results:
-        record.timings.setdefault("chunk seconds", 0.0)
-        record.timings["chunk seconds"] = round(record.timings["chunk seconds"] + r["seconds"], 3)
+    record.task_summaries = results
 
     done = store.has_group("bounds") and not any(pending.values())
     wants_falsification = config["falsification"]["enabled"]
