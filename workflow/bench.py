@@ -64,17 +64,20 @@ def run_bench(samples: int = 500, workers: int | None = None, baseline_samples: 
     out["stages"]["reference and LQR"] = t
     pr = config.problem
     _ = pr.closed_loop
-    P = latin_hypercube(pr.box, samples, 2018)
+    # In-process stages hold every S_x in memory: capped at 500 samples; the pipeline streams any count.
+    n_inproc = min(samples, 500)
+    out["in_process_samples"] = n_inproc
+    P = latin_hypercube(pr.box, n_inproc, 2018)
     integrate(pr.closed_loop, P[:2], pr.t_eval[:3])  # load the compiled kernels
     sol, t = _timed(lambda: integrate(pr.closed_loop, P, pr.t_eval, rtol=pr.rtol, atol=pr.atol))
-    t.update({"samples_per_s": round(samples / t["wall_s"], 1), "steps": sol.n_steps,
+    t.update({"samples_per_s": round(n_inproc / t["wall_s"], 1), "steps": sol.n_steps,
               "rejected_steps": sol.n_rejected, "rhs_evaluations_per_sample": sol.n_rhs})
     out["stages"]["sensitivity integration (in-process, all cores)"] = t
     _, t = _timed(lambda: integrate(pr.closed_loop, P, pr.t_eval, sensitivities=False, rtol=pr.rtol, atol=pr.atol))
     out["stages"]["simulation without sensitivities (in-process)"] = t
 
     base = scipy_baseline(config, baseline_samples)
-    per_sample = out["stages"]["sensitivity integration (in-process, all cores)"]["wall_s"] / samples
+    per_sample = out["stages"]["sensitivity integration (in-process, all cores)"]["wall_s"] / n_inproc
     base["speedup_batched_vs_per_sample"] = round(base["seconds_per_sample"] / per_sample, 1)
     out["baseline_solve_ivp"] = base
 
@@ -98,7 +101,10 @@ def run_bench(samples: int = 500, workers: int | None = None, baseline_samples: 
             report_from_store(Path(tmp) / "bench.zarr", Path(tmp) / "report")
             report = time.perf_counter() - start
             size = sum(f.stat().st_size for f in (Path(tmp) / "bench.zarr").rglob("*") if f.is_file())
+        n_chunks = -(-samples // config["sampling"]["chunk_size"])
         out["pipeline"] = {"workers": n_workers, "phases_s": record.timings, "report_s": round(report, 3),
+                           "integration_s_per_1000_samples": round(1000 * record.timings["integrations"] / (2 * samples), 3),
+                           "sample_chunks": n_chunks,
                            "total_s": round(analysis + report, 3), "store_MiB": round(size / 2**20, 1),
                            "vertices": record.vertices, "falsification": record.falsification}
         out["pipeline"]["ratio_to_paper_5.9h"] = round(5.9 * 3600 / out["pipeline"]["total_s"], 1)
