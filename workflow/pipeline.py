@@ -148,15 +148,14 @@ def run_analysis(config: RunConfig, store_path: str | Path, executor, log=print)
     per store (a lock that a dead run does not leave behind)."""
     store = open_store(config, store_path)
     with RunLock(store.path):
-        return _run_analysis(config, store_path, executor, log)
+        return _run_analysis(config, store, executor, log)
 
 
-def _run_analysis(config: RunConfig, store_path: str | Path, executor, log) -> RunRecord:
+def _run_analysis(config: RunConfig, store: Store, executor, log) -> RunRecord:
     record = RunRecord()
     start = time.perf_counter()
-    store = open_store(config, store_path)
     pr = config.problem
-    _ = pr.closed_loop
+    pr.closed_loop  # the reference, its table and the Riccati solve, timed here
     prepare_store(config, store)
     record.phase("reference and LQR", start)
 
