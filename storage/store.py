@@ -160,6 +160,9 @@ class Store:
         data["chunk_complete"] = da.zeros((n_chunks,), chunks=1, dtype="i1")
         ds = make_dataset(group, data, time)
         ds.attrs.update({"chunk_size": chunk_size, "n_chunks": n_chunks})
+        for name in ds.data_vars:  # every array chunked exactly like the tasks along `sample`, whole otherwise
+            if ds[name].dims[0] == "sample":
+                ds[name].encoding["chunks"] = (chunk_size,) + ds[name].shape[1:]
         ds["chunk_complete"].encoding["fill_value"] = 0
         ds["status"].encoding["fill_value"] = -1
         tmp = f"{group}.partial"

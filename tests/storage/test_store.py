@@ -1,0 +1,58 @@
+"""The store's layout and rules, without running the model."""
+
+import hashlib
+import json
+
+import numpy as np
+import pytest
+import xarray as xr
+import zarr
+
+from storage.store import Store, StoreError, StoreMismatch, config_differences
+
+
+def _store(tmp_path, config=None):
+    config = config or {"sampling": {"samples": 10}, "motion": {"tf": 3.5}}
+    digest = hashlib.sha256(json.dumps(config, sort_keys=True).encode()).hexdigest()[:16]
+    return Store.open_or_create(tmp_path / "s.zarr", config, digest, "0")
+
+
+def test_template_is_chunked_like_the_tasks(tmp_path):
+    store = _store(tmp_path)
+    time = np.linspace(0, 1, 5)
+    p = np.random.default_rng(0).uniform(size=(10_000, 12))
+    store.init_sample_group("samples", p, time, 50, {"x": (5, 6), "S_x": (5, 6, 12)})
+    group = zarr.open_group(store.path / "samples", mode="r")
+    for name, shape in (("p", (50, 12)), ("x", (50, 5, 6)), ("S_x", (50, 5, 6, 12)), ("status", (50,))):
+        assert group[name].chunks == shape, name
+    assert group["chunk_complete"].chunks == (1,) and group["chunk_complete"].shape == (200,)
+    ds = store.open("samples")
+    assert ds.p.chunks[1] == (12,)  # whole along param: lazy per-sample maps need no rechunking
+    assert ds.state.dtype.kind in "OT"  # variable-length strings, not fixed-width unicode
+    assert store.missing_chunks("samples") == list(range(200))
+
+
+def test_completion_record_is_written_after_the_data_and_only_counts_then(tmp_path):
+    store = _store(tmp_path)
+    time = np.linspace(0, 1, 3)
+    store.init_sample_group("validation", np.ones((6, 12)), time, 3, {"x": (3, 6), "y": (3, 4), "u": (3, 4)})
+    store.write_chunk("validation", 1, {"x": np.zeros((3, 3, 6)), "y": np.zeros((3, 3, 4)), "u": np.zeros((3, 3, 4)),
+                                        "status": np.zeros(3, dtype="i1")})
+    assert store.missing_chunks("validation") == [0]
+    with pytest.raises(StoreError, match="1 chunk\\(s\\) not complete"):
+        store.open_complete("validation")
+
+
+def test_another_configuration_is_refused_naming_what_differs(tmp_path):
+    _store(tmp_path, {"sampling": {"samples": 10}, "motion": {"tf": 3.5}})
+    with pytest.raises(StoreMismatch, match="sampling.samples: stored 10, requested 20"):
+        _store(tmp_path, {"sampling": {"samples": 20}, "motion": {"tf": 3.5}})
+    assert config_differences({"a": {"b": 1}}, {"a": {"b": 1, "c": 2}}) == ["a.c: stored '<absent>', requested 2"]
+
+
+def test_a_folder_that_is_not_a_store_is_refused(tmp_path):
+    (tmp_path / "s.zarr").mkdir()
+    (tmp_path / "s.zarr" / "notes.txt").write_text("mine")
+    with pytest.raises(StoreError, match="not an sts-reach store"):
+        _store(tmp_path)
+    assert (tmp_path / "s.zarr" / "notes.txt").read_text() == "mine"
