@@ -46,9 +46,10 @@ def _accelerations(x, p, x_hat, u_hat, K, M, Minv, A, b, u, a):
         a[r] = Minv[r, 0] * b[0] + Minv[r, 1] * b[1] + Minv[r, 2] * b[2]
 
 
-def _closed_loop_rhs(X, P, x_hat, u_hat, K, out):
-    """out[i] = f_cl(t, X[i], P[i]) for the batch; x_hat, u_hat, K at the stage time."""
-    for i in prange(X.shape[0]):
+@njit(cache=True)
+def _rhs_one(i, X, P, x_hat, u_hat, K, out):
+    """out[i] = f_cl(t, X[i], P[i]); x_hat, u_hat, K at the stage time."""
+    if True:
         M, Minv, A = np.empty((3, 3)), np.empty((3, 3)), np.zeros((3, 4))  # A has structural zeros
         b, u, a = np.empty(3), np.empty(4), np.empty(3)
         _accelerations(X[i], P[i], x_hat, u_hat, K, M, Minv, A, b, u, a)
@@ -57,9 +58,10 @@ def _closed_loop_rhs(X, P, x_hat, u_hat, K, out):
             out[i, 3 + r] = a[r]
 
 
-def _closed_loop_sensitivity_rhs(Y, P, x_hat, u_hat, K, out):
+@njit(cache=True)
+def _sensitivity_one(i, Y, P, x_hat, u_hat, K, out):
     """out[i] = [f_cl; vec(Ṡ)] for Y[i] = [x; vec(S)] (S row-major 6×12), `eq:sensitivity system`."""
-    for i in prange(Y.shape[0]):
+    if True:
         M, Minv, A = np.empty((3, 3)), np.empty((3, 3)), np.zeros((3, 4))  # A has structural zeros
         b, u, a = np.empty(3), np.empty(4), np.empty(3)
         drdx, drdp = np.zeros((3, 6)), np.zeros((3, 12))
@@ -86,14 +88,35 @@ def _closed_loop_sensitivity_rhs(Y, P, x_hat, u_hat, K, out):
                 out[i, 42 + 12 * r + c] = acc
 
 
-# Each kernel twice: threaded over the batch (prange) and serial. Small batches go serial: numba's
-# OpenMP workers spin-wait, and on a loaded machine a threaded call on a handful of samples was
-# measured up to 400x slower than the serial one (0.25 s → 95 s per integration).
+# Each batch loop twice, as separate functions (numba's cache keys on the function, so one function
+# compiled both ways would share one cache entry): threaded over the batch, and serial. Small batches
+# go serial: numba's OpenMP workers spin-wait, and on a loaded machine a threaded call on a handful of
+# samples was measured up to 400x slower than the serial one (0.25 s → 95 s per integration).
 PARALLEL_MIN_BATCH = 64
-_rhs_parallel = njit(parallel=True, cache=True)(_closed_loop_rhs)
-_rhs_serial = njit(cache=True)(_closed_loop_rhs)
-_sens_parallel = njit(parallel=True, cache=True)(_closed_loop_sensitivity_rhs)
-_sens_serial = njit(cache=True)(_closed_loop_sensitivity_rhs)
+
+
+@njit(parallel=True, cache=True)
+def _rhs_parallel(X, P, x_hat, u_hat, K, out):
+    for i in prange(X.shape[0]):
+        _rhs_one(i, X, P, x_hat, u_hat, K, out)
+
+
+@njit(cache=True)
+def _rhs_serial(X, P, x_hat, u_hat, K, out):
+    for i in range(X.shape[0]):
+        _rhs_one(i, X, P, x_hat, u_hat, K, out)
+
+
+@njit(parallel=True, cache=True)
+def _sensitivity_parallel(Y, P, x_hat, u_hat, K, out):
+    for i in prange(Y.shape[0]):
+        _sensitivity_one(i, Y, P, x_hat, u_hat, K, out)
+
+
+@njit(cache=True)
+def _sensitivity_serial(Y, P, x_hat, u_hat, K, out):
+    for i in range(Y.shape[0]):
+        _sensitivity_one(i, Y, P, x_hat, u_hat, K, out)
 
 
 def closed_loop_rhs(X, P, x_hat, u_hat, K, out):
@@ -103,4 +126,4 @@ def closed_loop_rhs(X, P, x_hat, u_hat, K, out):
 
 def closed_loop_sensitivity_rhs(Y, P, x_hat, u_hat, K, out):
     """out[i] = [f_cl; vec(Ṡ)] for the batch (threaded for large batches)."""
-    (_sens_parallel if len(Y) >= PARALLEL_MIN_BATCH else _sens_serial)(Y, P, x_hat, u_hat, K, out)
+    (_sensitivity_parallel if len(Y) >= PARALLEL_MIN_BATCH else _sensitivity_serial)(Y, P, x_hat, u_hat, K, out)

@@ -37,50 +37,68 @@ class Status(IntEnum):
     MAX_STEPS = 3
 
 
-def _stage_state_impl(Y, K, coeffs, n_stages, h, out):
-    """out = Y + h Σ_{j<n_stages} coeffs[j] K[:, j] (one pass, no temporaries); K is (n, stages, width)."""
-    for i in prange(Y.shape[0]):
-        for c in range(Y.shape[1]):
-            out[i, c] = 0.0
-        for j in range(n_stages):
-            w = h * coeffs[j]
-            if w != 0.0:
-                for c in range(Y.shape[1]):
-                    out[i, c] += w * K[i, j, c]
-        for c in range(Y.shape[1]):
-            out[i, c] += Y[i, c]
+@njit(cache=True)
+def _stage_state_one(i, Y, K, coeffs, n_stages, h, out):
+    """out[i] = Y[i] + h Σ_{j<n_stages} coeffs[j] K[i, j] (no temporaries); K is (n, stages, width)."""
+    for c in range(Y.shape[1]):
+        out[i, c] = 0.0
+    for j in range(n_stages):
+        w = h * coeffs[j]
+        if w != 0.0:
+            for c in range(Y.shape[1]):
+                out[i, c] += w * K[i, j, c]
+    for c in range(Y.shape[1]):
+        out[i, c] += Y[i, c]
 
 
-def _error_norms_impl(Y, Y_new, K, e5, e3, use_e3, h, rtol, atol, out):
-    """Per-sample error norm of the pair (RMS over components, scaled by atol + rtol max(|Y|, |Y_new|));
-    DOP853's combined 5th/3rd-order estimate when use_e3. inf where non-finite."""
+@njit(cache=True)
+def _error_norm_one(i, Y, Y_new, K, e5, e3, use_e3, h, rtol, atol, out):
+    """Error norm of sample i (RMS over components, scaled by atol + rtol max(|Y|, |Y_new|)); DOP853's
+    combined 5th/3rd-order estimate when use_e3; inf where non-finite."""
     n_c = Y.shape[1]
+    s5 = 0.0
+    s3 = 0.0
+    for c in range(n_c):
+        err5 = 0.0
+        err3 = 0.0
+        for j in range(K.shape[1]):
+            err5 += e5[j] * K[i, j, c]
+            if use_e3:
+                err3 += e3[j] * K[i, j, c]
+        scale = atol + rtol * max(abs(Y[i, c]), abs(Y_new[i, c]))
+        s5 += (err5 / scale) ** 2
+        s3 += (err3 / scale) ** 2
+    if use_e3:
+        denom = s5 + 0.01 * s3
+        norm = abs(h) * s5 / np.sqrt(denom * n_c) if denom > 0 else 0.0
+    else:
+        norm = abs(h) * np.sqrt(s5 / n_c)
+    out[i] = norm if np.isfinite(norm) else np.inf
+
+
+# Batch loops as separate functions, threaded and serial (see sts_core.kernels for why).
+@njit(parallel=True, cache=True)
+def _stage_state_parallel(Y, K, coeffs, n_stages, h, out):
     for i in prange(Y.shape[0]):
-        s5 = 0.0
-        s3 = 0.0
-        for c in range(n_c):
-            err5 = 0.0
-            err3 = 0.0
-            for j in range(K.shape[1]):
-                err5 += e5[j] * K[i, j, c]
-                if use_e3:
-                    err3 += e3[j] * K[i, j, c]
-            scale = atol + rtol * max(abs(Y[i, c]), abs(Y_new[i, c]))
-            s5 += (err5 / scale) ** 2
-            s3 += (err3 / scale) ** 2
-        if use_e3:
-            denom = s5 + 0.01 * s3
-            norm = abs(h) * s5 / np.sqrt(denom * n_c) if denom > 0 else 0.0
-        else:
-            norm = abs(h) * np.sqrt(s5 / n_c)
-        out[i] = norm if np.isfinite(norm) else np.inf
+        _stage_state_one(i, Y, K, coeffs, n_stages, h, out)
 
 
-_stage_state_parallel = njit(parallel=True, cache=True)(_stage_state_impl)
-_stage_state_serial = njit(cache=True)(_stage_state_impl)
-_error_norms_parallel = njit(parallel=True, cache=True)(_error_norms_impl)
-_error_norms_serial = njit(cache=True)(_error_norms_impl)
-_PARALLEL_MIN_BATCH = 64  # below: serial loops (numba's OpenMP workers spin-wait on a loaded machine)
+@njit(cache=True)
+def _stage_state_serial(Y, K, coeffs, n_stages, h, out):
+    for i in range(Y.shape[0]):
+        _stage_state_one(i, Y, K, coeffs, n_stages, h, out)
+
+
+@njit(parallel=True, cache=True)
+def _error_norms_parallel(Y, Y_new, K, e5, e3, use_e3, h, rtol, atol, out):
+    for i in prange(Y.shape[0]):
+        _error_norm_one(i, Y, Y_new, K, e5, e3, use_e3, h, rtol, atol, out)
+
+
+@njit(cache=True)
+def _error_norms_serial(Y, Y_new, K, e5, e3, use_e3, h, rtol, atol, out):
+    for i in range(Y.shape[0]):
+        _error_norm_one(i, Y, Y_new, K, e5, e3, use_e3, h, rtol, atol, out)
 
 
 def _stage_state(Y, *args):
@@ -89,6 +107,9 @@ def _stage_state(Y, *args):
 
 def _error_norms(Y, *args):
     (_error_norms_parallel if len(Y) >= _PARALLEL_MIN_BATCH else _error_norms_serial)(Y, *args)
+
+
+_PARALLEL_MIN_BATCH = 64  # below: serial loops (numba's OpenMP workers spin-wait on a loaded machine)
 
 
 @dataclass(frozen=True)
