@@ -67,4 +67,24 @@ def report_from_store(store_path: str | Path, out_dir: Path) -> list[Path]:
     summary.update({"store": str(path), "config_hash": attrs["config_hash"], "vertices": json.loads(bounds.attrs.get("vertices", "{}")),
                     "failed_samples": int(bounds.attrs.get("failed_samples", 0)), **extra})
     summary_path.write_text(json.dumps(summary, indent=2, default=float))
+    if extra:
+        with open(Path(out_dir) / "summary.md", "a") as md:
+            md.write(_containment_markdown(extra))
     return files
+
+
+_EXTRA_TITLES = {"corners_in_bounds": "the 4096 box corners in the sampled bounds",
+                 "corners_in_falsified": "the 4096 box corners in the falsified bounds",
+                 "validation_in_falsified": "the validation set P_s in the falsified bounds"}
+
+
+def _containment_markdown(extra: dict) -> str:
+    """The harder validation sets: sampled bounds are not guaranteed, so corners may leave them."""
+    lines = ["", "## Harder validation sets", "",
+             "| set | quantity | points outside | trajectories wholly inside | worst excess / bound width |",
+             "|---|---|---|---|---|"]
+    for key, per in extra.items():
+        for sym, c in per.items():
+            lines.append(f"| {_EXTRA_TITLES.get(key, key)} | {sym} | {1 - c['fraction_inside']:.2e} | "
+                         f"{100 * c['trajectories_inside']:.1f} % | {c['worst_excess_relative']:.2e} |")
+    return "\n".join(lines) + "\n"

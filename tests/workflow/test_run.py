@@ -57,6 +57,17 @@ def test_end_to_end_on_a_local_cluster(tmp_path, small_config):
     validation = _open(store, "validation")
     assert validation.y.dims == ("sample", "time", "output") and validation.u.shape == (16, 351, 4)
 
+    # `report` on the finished store: every figure and both summaries.
+    out = tmp_path / "report"
+    sts_reach("report", "--store", str(store), "--out", str(out))
+    for name in ("states", "outputs", "com_position", "com_velocity", "inputs", "dzeta_effect"):
+        assert (out / f"{name}.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n", name
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["config_hash"] == config.hash and summary["vertices"]["distinct"] > 0
+    assert {"claim", "paper", "ours", "holds"} <= set(summary["claims"][0])
+    assert summary["containment"]["x"]["n_samples"] == 16
+    assert "| claim | paper | ours |" in (out / "summary.md").read_text()
+
     # Re-running a finished store computes nothing.
     again = json.loads(sts_reach("run", "--config", str(small_config), "--store", str(store), "--serial",
                                  "--no-report").stdout)
