@@ -58,5 +58,10 @@ class STSClosedLoop:
         return value, fx - fu @ sched[2], fp
 
     def input_sensitivity(self, sched, S_x: np.ndarray) -> np.ndarray:
-        """S^u = −K_LQR S^x (`eq:sensitivity u reduced`)."""
-        return -sched[2] @ S_x
+        """S^u = −K_LQR S^x (`eq:sensitivity u reduced`), with K_LQR from ``sched``."""
+        return input_sensitivity(sched[2], S_x)
+
+
+def input_sensitivity(K_lqr: np.ndarray, S_x: np.ndarray) -> np.ndarray:
+    """S^u = −K_LQR(t) S^x(t) (`eq:sensitivity u reduced`): K_LQR (T, 4, 6), S_x (..., T, 6, n_p)."""
+    return -K_lqr @ S_x

@@ -89,7 +89,7 @@ def _sensitivity_one(i, Y, P, x_hat, u_hat, K, out):
 
 
 # Each batch loop twice, as separate functions (numba's cache keys on the function, so one function
-# compiled both ways would share one cache entry): threaded over the batch, and serial. Small batches
+# compiled both ways would share one cache entry; a factory of closures would not be cacheable): threaded over the batch, and serial. Small batches
 # go serial: numba's OpenMP workers spin-wait, and on a loaded machine a threaded call on a handful of
 # samples was measured up to 400x slower than the serial one (0.25 s → 95 s per integration).
 PARALLEL_MIN_BATCH = 64

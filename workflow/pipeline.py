@@ -19,6 +19,7 @@ import numpy as np
 import xarray as xr
 
 from sts_core import latin_hypercube, output_sensitivity, zeta
+from sts_core.closed_loop import input_sensitivity
 from sts_core.bounds import sampled_bounds
 from sts_core.falsification import Falsification, falsify
 from sts_core.overapprox import OverApproximation, over_approximate
@@ -109,8 +110,12 @@ def lazy_sensitivities(config: RunConfig, store: Store) -> tuple[xr.DataArray, x
         dask_gufunc_kwargs={"output_sizes": {"output": 4}})
     reference = store.open("reference")
     S_y = S_y.assign_coords(output=reference["output"])
-    S_u = -xr.dot(reference["K_lqr"].load(), S_x, dim="state")
-    return S_x, S_y, S_u.transpose("sample", "time", "input", "param"), n_failed
+    K = reference["K_lqr"].values
+    S_u = xr.apply_ufunc(
+        lambda S: input_sensitivity(K, S), S_x, input_core_dims=[["time", "state", "param"]],
+        output_core_dims=[["time", "input", "param"]], dask="parallelized", output_dtypes=[float],
+        dask_gufunc_kwargs={"output_sizes": {"input": 4}}).assign_coords(input=reference["input"])
+    return S_x, S_y, S_u, n_failed
 
 
 def stack_bounds(bounds: dict[str, tuple[np.ndarray, np.ndarray]]) -> tuple[np.ndarray, np.ndarray]:
