@@ -206,20 +206,18 @@ class Store:
         names = [k for k in g.array_keys() if "sample" in VARIABLES[group].get(k, ((),))[0] and k != "p"]
         for c in chunks:
             region = self.chunk_slice(group, int(c))
-            for name in names:
-                try:
+            try:
+                status = g["status"][region]
+                damaged = bool(np.any(status < 0))
+                for name in names:
                     values = g[name][region]
-                except Exception:
-                    bad.append(int(c))
-                    break
-                if name == "status" and np.any(values < 0):
-                    bad.append(int(c))
-                    break
-                if name != "status" and np.issubdtype(values.dtype, np.floating):
-                    st = g["status"][region]
-                    if np.any(np.isnan(values[st == 0])):
-                        bad.append(int(c))
+                    if damaged or (name != "status" and np.any(np.isnan(values[status == 0]))):
+                        damaged = True
                         break
+            except Exception:  # a truncated or corrupt chunk file
+                damaged = True
+            if damaged:
+                bad.append(int(c))
         return bad
 
     def invalidate_chunks(self, group: str, chunks: Iterable[int]) -> None:

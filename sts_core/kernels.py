@@ -14,6 +14,7 @@ import numpy as np
 from numba import njit, prange
 
 from . import _generated
+from .sensitivity import PARALLEL_MIN_BATCH
 
 _mass_and_forcing = njit(cache=True)(_generated.mass_and_forcing)
 _residual_jacobians = njit(cache=True)(_generated.residual_jacobians)
@@ -92,7 +93,6 @@ def _sensitivity_one(i, Y, P, x_hat, u_hat, K, out):
 # compiled both ways would share one cache entry; a factory of closures would not be cacheable): threaded over the batch, and serial. Small batches
 # go serial: numba's OpenMP workers spin-wait, and on a loaded machine a threaded call on a handful of
 # samples was measured up to 400x slower than the serial one (0.25 s → 95 s per integration).
-PARALLEL_MIN_BATCH = 64
 
 
 @njit(parallel=True, cache=True)

@@ -76,7 +76,9 @@ def _error_norm_one(i, Y, Y_new, K, e5, e3, use_e3, h, rtol, atol, out):
     out[i] = norm if np.isfinite(norm) else np.inf
 
 
-# Batch loops as separate functions, threaded and serial (see sts_core.kernels for why).
+# Batch loops as separate functions, threaded and serial (see sts_core.kernels for why). Below this
+# batch size the serial ones run: numba's OpenMP workers spin-wait on a loaded machine.
+PARALLEL_MIN_BATCH = 64
 @njit(parallel=True, cache=True)
 def _stage_state_parallel(Y, K, coeffs, n_stages, h, out):
     for i in prange(Y.shape[0]):
@@ -102,14 +104,11 @@ def _error_norms_serial(Y, Y_new, K, e5, e3, use_e3, h, rtol, atol, out):
 
 
 def _stage_state(Y, *args):
-    (_stage_state_parallel if len(Y) >= _PARALLEL_MIN_BATCH else _stage_state_serial)(Y, *args)
+    (_stage_state_parallel if len(Y) >= PARALLEL_MIN_BATCH else _stage_state_serial)(Y, *args)
 
 
 def _error_norms(Y, *args):
-    (_error_norms_parallel if len(Y) >= _PARALLEL_MIN_BATCH else _error_norms_serial)(Y, *args)
-
-
-_PARALLEL_MIN_BATCH = 64  # below: serial loops (numba's OpenMP workers spin-wait on a loaded machine)
+    (_error_norms_parallel if len(Y) >= PARALLEL_MIN_BATCH else _error_norms_serial)(Y, *args)
 
 
 @dataclass(frozen=True)

@@ -53,17 +53,16 @@ def scipy_baseline(config: RunConfig, n: int = 2) -> dict:
 
 def run_bench(samples: int = 500, workers: int | None = None, baseline_samples: int = 2,
               pipeline: bool = True) -> dict:
-    from sts_core import integrate, latin_hypercube, paper_problem
+    from sts_core import integrate, latin_hypercube
 
     config = RunConfig.from_dict({"sampling": {"samples": samples, "validation_samples": samples}})
     out: dict = {"machine": {"cpus": os.cpu_count(), "python": platform.python_version(),
                              "processor": platform.processor() or platform.machine()},
                  "samples": samples, "stages": {}}
 
-    problem, t = _timed(lambda: paper_problem().closed_loop)
-    out["stages"]["reference and LQR"] = t
     pr = config.problem
-    _ = pr.closed_loop
+    _, t = _timed(lambda: pr.closed_loop)
+    out["stages"]["reference and LQR"] = t
     # In-process stages hold every S_x in memory: capped at 500 samples; the pipeline streams any count.
     n_inproc = min(samples, 500)
     out["in_process_samples"] = n_inproc
