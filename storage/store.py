@@ -172,7 +172,7 @@ class Store:
 
     def chunk_slice(self, group: str, chunk: int) -> slice:
         attrs = self.group_attrs(group)
-        size, n = attrs["chunk_size"], self.open(group).sizes["sample"]
+        size, n = attrs["chunk_size"], zarr.open_array(self.path / group / "status", mode="r").shape[0]
         return slice(chunk * size, min((chunk + 1) * size, n))
 
     def write_chunk(self, group: str, chunk: int, data: dict[str, np.ndarray]) -> None:
@@ -183,6 +183,15 @@ class Store:
         _after_chunk_data_hook(self, group, chunk)
         done = xr.Dataset({"chunk_complete": (("chunk",), np.ones(1, dtype="i1"))})
         done.to_zarr(self.path, group=group, region={"chunk": slice(chunk, chunk + 1)}, **_ZARR)
+
+    def read_region(self, group: str, name: str, region: slice) -> np.ndarray:
+        """``group/name`` over a sample region, read with Zarr directly.
+
+        No dask here: inside a ``distributed`` worker a dask read would be sent to the cluster, and
+        the waiting task secedes from the worker's thread pool, so the worker starts another task
+        and several run at once on one core (each one 2–4 times slower).
+        """
+        return np.asarray(zarr.open_array(self.path / group / name, mode="r")[region])
 
     def group_attrs(self, group: str) -> dict:
         return dict(zarr.open_group(self.path / group, mode="r").attrs)

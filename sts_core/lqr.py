@@ -42,6 +42,33 @@ def linearise(reference: Reference, t: np.ndarray):
     return A, B1, B2
 
 
+class _DenseTable:
+    """scipy's DOP853 dense output (an ``OdeSolution``) as stacked arrays, evaluated in one pass.
+
+    The same 7th-degree polynomials in the same operation order as
+    ``scipy.integrate._ivp.rk.Dop853DenseOutput``, without its Python loop over segments (it cost
+    ~0.1 ms per call, a fifth of a 50-sample integration step).
+    """
+
+    def __init__(self, solution) -> None:
+        parts = solution.interpolants
+        self.ts = np.asarray(solution.ts, dtype=float)
+        self.t_old = np.array([d.t_old for d in parts])
+        self.h = np.array([d.h for d in parts])
+        self.F_reversed = np.stack([d.F[::-1] for d in parts], axis=1)  # (7, m, n_y)
+        self.y_old = np.stack([d.y_old for d in parts])
+
+    def __call__(self, t: np.ndarray) -> np.ndarray:
+        """Values at t (n,), shape (n, n_y); a time on a step boundary takes the earlier step (as scipy)."""
+        seg = np.clip(np.searchsorted(self.ts, t, side="left") - 1, 0, len(self.h) - 1)
+        x = ((t - self.t_old[seg]) / self.h[seg])[:, None]
+        y = np.zeros((len(t), self.y_old.shape[1]))
+        for i, F in enumerate(self.F_reversed[:, seg]):
+            y += F
+            y *= x if i % 2 == 0 else 1 - x
+        return y + self.y_old[seg]
+
+
 @dataclass(frozen=True, eq=False)
 class LQRGain:
     """K_LQR(t) = R⁻¹ B2(t)ᵀ P(t) (`eq:LQRgain`), P from `eq:Ric` solved backwards from P(tf) = S.
@@ -77,13 +104,13 @@ class LQRGain:
         if not sol.success:
             raise RuntimeError(f"Riccati equation (eq:Ric) failed: {sol.message}")
         object.__setattr__(self, "_solution", sol.sol)
+        object.__setattr__(self, "_table", _DenseTable(sol.sol))
         object.__setattr__(self, "_R_inv", R_inv)
         object.__setattr__(self, "n_rhs_", sol.nfev)
 
     def P(self, t: np.ndarray) -> np.ndarray:
         t = np.asarray(t, dtype=float)
-        y = self._solution(self.reference.tf - t.ravel())  # (36, n)
-        return np.moveaxis(y, -1, 0).reshape(t.shape + (6, 6))
+        return self._table(self.reference.tf - t.ravel()).reshape(t.shape + (6, 6))
 
     def gain(self, t: np.ndarray, B2: np.ndarray | None = None) -> np.ndarray:
         """K_LQR(t), shape (..., 4, 6); pass B2(t) when it is already at hand."""

@@ -47,7 +47,7 @@ class TabulatedReference:
     û, A and B2 are only continuous where the allocation's constraint F_y ≥ 0 becomes active or
     inactive, so the pieces are split exactly there (the switching times are found by root finding
     on the unconstrained F_y); within a piece everything is smooth. Evaluating the exact reference
-    costs about 1 ms per call, the table about 20 µs for all stage times of a step; the
+    costs about 1 ms per call, the table (one PPoly) 14 µs for all stage times of a step; the
     interpolation error is measured in the tests (below 1e-9 relative at the default spacing).
     """
 
@@ -55,7 +55,9 @@ class TabulatedReference:
     spacing: float = 1e-3
 
     def __post_init__(self) -> None:
-        from scipy.interpolate import make_interp_spline
+        from math import factorial
+
+        from scipy.interpolate import PPoly, make_interp_spline
         from scipy.optimize import brentq
 
         from .lqr import linearise
@@ -77,8 +79,13 @@ class TabulatedReference:
             A, _, B2 = linearise(self.reference, nodes)
             values = np.concatenate([x_hat, u_hat, A.reshape(-1, 36), B2.reshape(-1, 24)], axis=1)
             pieces.append(make_interp_spline(nodes, values, k=5))
+        # All pieces as one piecewise polynomial (local Taylor coefficients on every knot interval,
+        # as PPoly.from_spline does for 1-D data): one compiled evaluation per call.
+        left = np.concatenate([np.unique(s.t)[:-1] for s in pieces])
+        coeffs = np.concatenate([np.stack([s(np.unique(s.t)[:-1], nu=m) / factorial(m) for m in range(5, -1, -1)])
+                                 for s in pieces], axis=1)
         object.__setattr__(self, "breaks", np.array(breaks))
-        object.__setattr__(self, "_pieces", pieces)
+        object.__setattr__(self, "_table", PPoly(coeffs, np.append(left, tf), extrapolate=True))
 
     @property
     def tf(self) -> float:
@@ -91,12 +98,6 @@ class TabulatedReference:
     def __call__(self, t: np.ndarray):
         """x̂ (..., 6), û (..., 4), A (..., 6, 6), B2 (..., 6, 4) at times t."""
         t = np.asarray(t, dtype=float)
-        flat = t.ravel()
-        piece = np.clip(np.searchsorted(self.breaks, flat, side="right") - 1, 0, len(self._pieces) - 1)
-        out = np.empty((flat.size, 70))
-        for i in np.unique(piece):
-            sel = piece == i
-            out[sel] = self._pieces[i](flat[sel])
-        out = out.reshape(t.shape + (70,))
+        out = self._table(t.ravel()).reshape(t.shape + (70,))
         return (out[..., :6], out[..., 6:10], out[..., 10:46].reshape(t.shape + (6, 6)),
                 out[..., 46:].reshape(t.shape + (6, 4)))

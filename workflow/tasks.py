@@ -55,7 +55,7 @@ def run_chunk(store_path: str, config_json: str, group: str, chunk: int, threads
     config = load_config(config_json)
     store = Store.open_or_create(store_path, config.data, config.hash, version="")
     region = store.chunk_slice(group, chunk)
-    p = store.open(group)["p"][region].values  # this chunk's region only: constant cost in the store's size
+    p = store.read_region(group, "p", region)  # this chunk's region only: constant cost in the store's size
     sol = simulate(config, p, sensitivities=(group == "samples"))
     data = {"x": sol.x, "status": sol.status.astype("i1")}
     if group == "samples":

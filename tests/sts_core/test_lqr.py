@@ -39,3 +39,12 @@ def test_riccati_solution_accuracy_and_terminal_layer(problem):
     assert np.linalg.eigvalsh(P).min() > 0
     size = np.abs(gain.gain(np.array([3.49, 3.5]))).max(axis=(1, 2))
     assert 5e2 < size[0] < 1e3 and 1e5 < size[1] < 3e5  # |K| ~7e2 at 3.49 s, ~2e5 at tf
+
+
+def test_stacked_dense_output_is_scipys(problem):
+    """P(t) from the stacked DOP853 polynomials equals scipy's OdeSolution bit for bit, including on
+    step boundaries (which take the earlier step, as scipy does) and in the terminal layer."""
+    gain = problem.closed_loop.gain
+    rng = np.random.default_rng(3)
+    tau = np.concatenate([rng.uniform(0, problem.tf, 2000), gain._table.ts, rng.uniform(0, 1e-3, 200)])
+    np.testing.assert_array_equal(gain._table(tau), gain._solution(tau).T)
