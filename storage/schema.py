@@ -19,6 +19,7 @@ COORDS = {
     "input": (None, "input component u = [tau_h, tau_s, F_x, F_y]"),
     "output": (None, "output component y = [xCoM, yCoM, dxCoM, dyCoM]"),
     "param": (None, "parameter p = [m1, m2, m3, I1, I2, I3, l1, l2, l3, lc1, lc2, lc3]"),
+    "chunk_array": (None, "chunked array of the group whose chunk file size chunk_nbytes records"),
 }
 COORD_VALUES = {"state": STATE_NAMES, "input": INPUT_NAMES, "output": OUTPUT_NAMES, "param": PARAM_NAMES}
 COMPONENT_UNITS = {"state": STATE_UNITS, "input": INPUT_UNITS, "output": OUTPUT_UNITS, "param": PARAM_UNITS}
@@ -28,6 +29,9 @@ PARAM_DESCRIPTIONS = dict(zip(PARAM_NAMES, PARAM_LONG_NAMES))
 def _per_component(units: tuple[str, ...]) -> str:
     return "per component: " + ", ".join(units)
 
+
+CHUNK_NBYTES = ("size of each array's file for the chunk, recorded with the completion record "
+                "(-1: not recorded; 0: no file, the chunk held only the fill value)")
 
 # name: (dims, units, long_name)
 VARIABLES: dict[str, dict[str, tuple[tuple[str, ...], str, str]]] = {
@@ -46,6 +50,7 @@ VARIABLES: dict[str, dict[str, tuple[tuple[str, ...], str, str]]] = {
         "S_x": (("sample", "time", "state", "param"), "state units per parameter units", "state sensitivity S^x(t; p) (eq:sensitivity system)"),
         "status": (("sample",), "1", "integration status: 0 success, 1 non-finite, 2 step-size collapse, 3 max steps"),
         "chunk_complete": (("chunk",), "1", "1 once the chunk's data is written (written after the data)"),
+        "chunk_nbytes": (("chunk", "chunk_array"), "byte", CHUNK_NBYTES),
     },
     "validation": {
         "p": (("sample", "param"), _per_component(PARAM_UNITS), "validation parameters P_s (a different Latin hypercube)"),
@@ -54,6 +59,7 @@ VARIABLES: dict[str, dict[str, tuple[tuple[str, ...], str, str]]] = {
         "u": (("sample", "time", "input"), _per_component(INPUT_UNITS), "input K(t, x, p) (eq:feedback controller)"),
         "status": (("sample",), "1", "integration status (as in samples)"),
         "chunk_complete": (("chunk",), "1", "1 once the chunk's data is written"),
+        "chunk_nbytes": (("chunk", "chunk_array"), "byte", CHUNK_NBYTES),
     },
 }
 VARIABLES["corners"] = {k: (d, u, n.replace("validation parameters P_s (a different Latin hypercube)", "the 2^12 corners of the parameter box"))

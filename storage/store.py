@@ -158,12 +158,17 @@ class Store:
             data[name] = da.full((n,) + shape, np.nan, chunks=(chunk_size,) + shape)
         data["status"] = da.full((n,), -1, chunks=chunk_size, dtype="i1")
         data["chunk_complete"] = da.zeros((n_chunks,), chunks=1, dtype="i1")
+        arrays = sorted([*variables, "status"])
+        data["chunk_nbytes"] = da.full((n_chunks, len(arrays)), -1, chunks=(1, len(arrays)), dtype="i8")
         ds = make_dataset(group, data, time)
+        ds = ds.assign_coords(chunk_array=xr.DataArray(np.array(arrays, dtype=object), dims="chunk_array",
+                                                       attrs={"long_name": COORDS["chunk_array"][1]}))
         ds.attrs.update({"chunk_size": chunk_size, "n_chunks": n_chunks})
         for name in ds.data_vars:  # every array chunked exactly like the tasks along `sample`, whole otherwise
             if ds[name].dims[0] == "sample":
                 ds[name].encoding["chunks"] = (chunk_size,) + ds[name].shape[1:]
         ds["chunk_complete"].encoding["fill_value"] = 0
+        ds["chunk_nbytes"].encoding.update(chunks=(1, len(arrays)), fill_value=-1)
         ds["status"].encoding["fill_value"] = -1
         tmp = f"{group}.partial"
         shutil.rmtree(self.path / tmp, ignore_errors=True)
@@ -176,13 +181,29 @@ class Store:
         return slice(chunk * size, min((chunk + 1) * size, n))
 
     def write_chunk(self, group: str, chunk: int, data: dict[str, np.ndarray]) -> None:
-        """Write one chunk's data into its region, then (only then) its completion record."""
+        """Write one chunk's data into its region, then (only then) its completion record: the size of
+        each array's chunk file, and the flag."""
         region = self.chunk_slice(group, chunk)
         part = xr.Dataset({name: (VARIABLES[group][name][0], values) for name, values in data.items()})
         part.to_zarr(self.path, group=group, region={"sample": region}, **_ZARR)
+        g = zarr.open_group(self.path / group, mode="r+")
+        g["chunk_nbytes"][chunk] = self._chunk_file_sizes(group, chunk)
         _after_chunk_data_hook(self, group, chunk)
-        done = xr.Dataset({"chunk_complete": (("chunk",), np.ones(1, dtype="i1"))})
-        done.to_zarr(self.path, group=group, region={"chunk": slice(chunk, chunk + 1)}, **_ZARR)
+        g["chunk_complete"][chunk] = 1
+
+    def chunk_arrays(self, group: str) -> list[str]:
+        """The chunked arrays of ``group`` whose files the completion record describes."""
+        return [str(v) for v in zarr.open_array(self.path / group / "chunk_array", mode="r")[:]]
+
+    def _chunk_file_sizes(self, group: str, chunk: int) -> np.ndarray:
+        """Bytes of each chunked array's file for ``chunk`` (0 where Zarr wrote none: all fill value)."""
+        sizes = []
+        for name in self.chunk_arrays(group):
+            arr = zarr.open_array(self.path / group / name, mode="r")
+            key = arr.metadata.encode_chunk_key((chunk,) + (0,) * (arr.ndim - 1))
+            f = self.path / group / name / key
+            sizes.append(f.stat().st_size if f.exists() else 0)
+        return np.array(sizes, dtype="i8")
 
     def read_region(self, group: str, name: str, region: slice) -> np.ndarray:
         """``group/name`` over a sample region, read with Zarr directly.
@@ -201,15 +222,28 @@ class Store:
         arr = zarr.open_array(self.path / group / "chunk_complete", mode="r")
         return np.asarray(arr[:]) == 1
 
-    def missing_chunks(self, group: str) -> list[int]:
-        """Chunks without a completion record, or whose data on disk is missing or unreadable."""
+    def missing_chunks(self, group: str, verify: bool = False) -> list[int]:
+        """Chunks without a completion record, or whose files on disk do not match it."""
         done = self.completed(group)
         missing = set(np.flatnonzero(~done).tolist())
-        missing |= set(self.damaged_chunks(group, np.flatnonzero(done)))
+        missing |= set(self.damaged_chunks(group, np.flatnonzero(done), verify=verify))
         return sorted(missing)
 
-    def damaged_chunks(self, group: str, chunks: Iterable[int]) -> list[int]:
-        """Chunks marked complete whose data cannot be read back whole (deleted or truncated files)."""
+    def damaged_chunks(self, group: str, chunks: Iterable[int], verify: bool = False) -> list[int]:
+        """Chunks marked complete whose files are missing or have another size than their completion
+        record says (deleted or truncated); with ``verify``, also those whose data cannot be read back
+        whole and finite. The size check reads no data, so its cost does not grow with the chunks'."""
+        chunks = [int(c) for c in chunks]
+        if not chunks:
+            return []
+        recorded = np.asarray(zarr.open_array(self.path / group / "chunk_nbytes", mode="r")[:])
+        bad = [c for c in chunks if np.any(recorded[c] < 0)
+               or not np.array_equal(self._chunk_file_sizes(group, c), recorded[c])]
+        if verify:
+            bad = sorted(set(bad) | set(self._unreadable_chunks(group, chunks)))
+        return bad
+
+    def _unreadable_chunks(self, group: str, chunks: list[int]) -> list[int]:
         bad = []
         g = zarr.open_group(self.path / group, mode="r")
         names = [k for k in g.array_keys() if "sample" in VARIABLES[group].get(k, ((),))[0] and k != "p"]
@@ -231,9 +265,10 @@ class Store:
 
     def invalidate_chunks(self, group: str, chunks: Iterable[int]) -> None:
         """Clear the completion record of chunks found damaged, so that they are recomputed."""
+        g = zarr.open_group(self.path / group, mode="r+")
         for c in chunks:
-            xr.Dataset({"chunk_complete": (("chunk",), np.zeros(1, dtype="i1"))}).to_zarr(
-                self.path, group=group, region={"chunk": slice(int(c), int(c) + 1)}, **_ZARR)
+            g["chunk_complete"][int(c)] = 0
+            g["chunk_nbytes"][int(c)] = -1
 
     def open(self, group: str) -> xr.Dataset:
         """The group as a lazy, dask-backed xarray Dataset."""

@@ -85,59 +85,96 @@ def containment(V: np.ndarray, lower: np.ndarray, upper: np.ndarray, *, rtol: fl
     A point counts as inside when r̲ − tol ≤ v ≤ r̄ + tol with tol = rtol·max(|r̲|, |r̄|) (default 0:
     exact comparison). Samples with any non-finite value are failed: excluded and counted.
     """
-    V = np.asarray(V, dtype=float)
-    lower, upper = np.asarray(lower, dtype=float), np.asarray(upper, dtype=float)
-    if V.ndim != 3 or lower.shape != V.shape[1:] or upper.shape != V.shape[1:]:
-        raise ValueError(f"containment: expected V (n, T, n_out) and bounds (T, n_out), got {V.shape}, "
-                         f"{lower.shape}, {upper.shape}")
-    if not (np.all(np.isfinite(lower)) and np.all(np.isfinite(upper))):
-        raise ValueError("containment: bounds must be finite")
-    if not (rtol >= 0 and np.isfinite(rtol)):
-        raise ValueError(f"rtol: must be a finite non-negative number, got {rtol}")
-    if names is not None and len(names) != V.shape[2]:
-        raise ValueError(f"names: expected {V.shape[2]} component names, got {len(names)}")
-    n, T, n_out = V.shape
-    failed = ~np.all(np.isfinite(V), axis=(1, 2))
-    idx = np.flatnonzero(~failed)
-    Vv = V[idx]
-    tol = rtol * np.maximum(np.abs(lower), np.abs(upper))
-    excess = np.maximum(lower - tol - Vv, Vv - upper - tol)  # > 0 outside
-    outside = excess > 0
-    k = len(idx)
-    width = upper - lower
-    with np.errstate(divide="ignore", invalid="ignore"):
-        rel = np.where(outside, excess / width, 0.0)
-    rel = np.where(outside & (width == 0), np.inf, rel)
+    acc = ContainmentAccumulator(lower, upper, rtol=rtol, names=names)
+    acc.add(V)
+    return acc.result()
 
-    def where_max(a):
-        if not outside.any():
-            return 0.0, None
-        s, t, i = np.unravel_index(int(np.argmax(a)), a.shape)
-        return float(a[s, t, i]), (int(idx[s]), int(t), int(i))
 
-    worst, worst_at = where_max(np.where(outside, excess, 0.0))
-    worst_rel, worst_rel_at = where_max(rel)
+class ContainmentAccumulator:
+    """:func:`containment` over V given block by block along the sample axis (out of core): memory is
+    one block plus O(T·n_out), and the result equals that of the whole array at once."""
 
-    if k:
-        hull = Vv.max(axis=0) - Vv.min(axis=0)  # (T, n_out)
-    else:
-        hull = np.zeros((T, n_out))
-    with np.errstate(divide="ignore", invalid="ignore"):
-        ratio = np.where(hull > 0, width / hull, np.nan)
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore", RuntimeWarning)  # components with no positive hull width: NaN
-        ratio_median, ratio_max = np.nanmedian(ratio, axis=0), np.nanmax(ratio, axis=0)
+    def __init__(self, lower: np.ndarray, upper: np.ndarray, *, rtol: float = 0.0,
+                 names: Sequence[str] | None = None) -> None:
+        lower, upper = np.asarray(lower, dtype=float), np.asarray(upper, dtype=float)
+        if lower.ndim != 2 or upper.shape != lower.shape:
+            raise ValueError(f"containment: expected bounds (T, n_out), got {lower.shape}, {upper.shape}")
+        if not (np.all(np.isfinite(lower)) and np.all(np.isfinite(upper))):
+            raise ValueError("containment: bounds must be finite")
+        if not (rtol >= 0 and np.isfinite(rtol)):
+            raise ValueError(f"rtol: must be a finite non-negative number, got {rtol}")
+        if names is not None and len(names) != lower.shape[1]:
+            raise ValueError(f"names: expected {lower.shape[1]} component names, got {len(names)}")
+        self.lower, self.upper, self.rtol, self.names = lower, upper, float(rtol), names
+        self.tol = rtol * np.maximum(np.abs(lower), np.abs(upper))
+        T, n_out = lower.shape
+        self.n = self.k = 0
+        self.failed: list[np.ndarray] = []
+        self.outside_samples: list[np.ndarray] = []  # indices of valid samples with a point outside
+        self.outside_tc = np.zeros((T, n_out), dtype=np.int64)
+        self.v_min = np.full((T, n_out), np.inf)
+        self.v_max = np.full((T, n_out), -np.inf)
+        self.worst = (0.0, None)
+        self.worst_rel = (0.0, None)
 
-    nan = float("nan")
-    return Containment(
-        n_samples=n, n_failed=int(failed.sum()), failed_samples=np.flatnonzero(failed),
-        n_points=k * T * n_out, n_outside=int(outside.sum()),
-        fraction_inside=float(1.0 - outside.mean()) if k else nan,
-        fraction_inside_per_component=1.0 - outside.mean(axis=(0, 1)) if k else np.full(n_out, nan),
-        fraction_inside_per_time=1.0 - outside.mean(axis=(0, 2)) if k else np.full(T, nan),
-        trajectories_inside=float(1.0 - outside.any(axis=(1, 2)).mean()) if k else nan,
-        worst_excess=worst, worst_excess_index=worst_at,
-        worst_excess_relative=worst_rel, worst_excess_relative_index=worst_rel_at,
-        width_ratio_median=ratio_median, width_ratio_max=ratio_max, rtol=float(rtol),
-        names=tuple(names) if names is not None else None,
-    )
+    def add(self, V: np.ndarray, start: int | None = None) -> None:
+        """The next block V (m, T, n_out); ``start``: its first sample's index (default: after the last)."""
+        V = np.asarray(V, dtype=float)
+        if V.ndim != 3 or V.shape[1:] != self.lower.shape:
+            raise ValueError(f"containment: expected V (n, T, n_out) and bounds (T, n_out), got {V.shape}, "
+                             f"{self.lower.shape}, {self.upper.shape}")
+        start = self.n if start is None else start
+        self.n = max(self.n, start + len(V))
+        failed = ~np.all(np.isfinite(V), axis=(1, 2))
+        idx = np.flatnonzero(~failed)
+        self.failed.append(start + np.flatnonzero(failed))
+        Vv = V[idx]
+        if not len(idx):
+            return
+        self.k += len(idx)
+        excess = np.maximum(self.lower - self.tol - Vv, Vv - self.upper - self.tol)  # > 0 outside
+        outside = excess > 0
+        self.outside_tc += outside.sum(axis=0)
+        self.outside_samples.append(start + idx[outside.any(axis=(1, 2))])
+        self.v_min = np.minimum(self.v_min, Vv.min(axis=0))
+        self.v_max = np.maximum(self.v_max, Vv.max(axis=0))
+        if outside.any():
+            width = self.upper - self.lower
+            with np.errstate(divide="ignore", invalid="ignore"):
+                rel = np.where(outside, excess / width, 0.0)
+            rel = np.where(outside & (width == 0), np.inf, rel)
+            for attr, a in (("worst", np.where(outside, excess, 0.0)), ("worst_rel", rel)):
+                s, t, i = np.unravel_index(int(np.argmax(a)), a.shape)
+                if a[s, t, i] > getattr(self, attr)[0]:
+                    setattr(self, attr, (float(a[s, t, i]), (int(start + idx[s]), int(t), int(i))))
+
+    def outside_sample_indices(self) -> np.ndarray:
+        """Indices of the valid samples with at least one point outside the bounds."""
+        return np.sort(np.concatenate(self.outside_samples)) if self.outside_samples else np.array([], dtype=int)
+
+    def result(self) -> Containment:
+        T, n_out = self.lower.shape
+        k = self.k
+        width = self.upper - self.lower
+        hull = self.v_max - self.v_min if k else np.zeros((T, n_out))
+        with np.errstate(divide="ignore", invalid="ignore"):
+            ratio = np.where(hull > 0, width / hull, np.nan)
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", RuntimeWarning)  # components with no positive hull width: NaN
+            ratio_median, ratio_max = np.nanmedian(ratio, axis=0), np.nanmax(ratio, axis=0)
+        n_outside = int(self.outside_tc.sum())
+        n_traj_out = len(self.outside_sample_indices())
+        failed = np.sort(np.concatenate(self.failed)) if self.failed else np.array([], dtype=int)
+        nan = float("nan")
+        return Containment(
+            n_samples=self.n, n_failed=len(failed), failed_samples=failed,
+            n_points=k * T * n_out, n_outside=n_outside,
+            fraction_inside=float(1.0 - n_outside / (k * T * n_out)) if k else nan,
+            fraction_inside_per_component=1.0 - self.outside_tc.sum(axis=0) / (k * T) if k else np.full(n_out, nan),
+            fraction_inside_per_time=1.0 - self.outside_tc.sum(axis=1) / (k * n_out) if k else np.full(T, nan),
+            trajectories_inside=float(1.0 - n_traj_out / k) if k else nan,
+            worst_excess=self.worst[0], worst_excess_index=self.worst[1],
+            worst_excess_relative=self.worst_rel[0], worst_excess_relative_index=self.worst_rel[1],
+            width_ratio_median=ratio_median, width_ratio_max=ratio_max, rtol=self.rtol,
+            names=tuple(self.names) if self.names is not None else None,
+        )

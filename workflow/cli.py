@@ -71,7 +71,7 @@ def cmd_status(args) -> int:
     from .status import store_status
 
     try:
-        status = store_status(args.store)
+        status = store_status(args.store, verify=args.verify)
     except FileNotFoundError as exc:
         print(f"sts-reach: {exc}", file=sys.stderr)
         return 2
@@ -117,6 +117,8 @@ def main(argv: list[str] | None = None) -> int:
 
     status = sub.add_parser("status", help="what is done and what is missing in a store")
     status.add_argument("--store", default=DEFAULT_STORE)
+    status.add_argument("--verify", action="store_true",
+                        help="also read every chunk back (by default only file sizes are checked against the completion record)")
     status.set_defaults(func=cmd_status)
 
     report = sub.add_parser("report", help="figures (PNG) and summary.json/summary.md from a store")

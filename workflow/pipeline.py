@@ -89,10 +89,11 @@ def pending_chunks(store: Store, groups: list[str]) -> dict[str, list[int]]:
     """Chunks to compute: no completion record, or marked complete but damaged on disk."""
     out = {}
     for group in groups:
-        damaged = store.damaged_chunks(group, np.flatnonzero(store.completed(group)))
+        done = store.completed(group)
+        damaged = store.damaged_chunks(group, np.flatnonzero(done))
         if damaged:
             store.invalidate_chunks(group, damaged)
-        out[group] = store.missing_chunks(group)
+        out[group] = sorted(set(np.flatnonzero(~done).tolist()) | set(damaged))
     return out
 
 

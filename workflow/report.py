@@ -794,7 +794,8 @@ def _markdown(summary: dict[str, Any]) -> str:
 def write_report(groups: dict[str, xr.Dataset], out_dir: Path, *, claims: list[dict] | None = None,
                  containment: dict | None = None, falsification: dict | None = None,
                  timings: dict | None = None, max_drawn: int = 200,
-                 dzeta_window: tuple[float, float] | str = (0.55, 0.70)) -> list[Path]:
+                 dzeta_window: tuple[float, float] | str = (0.55, 0.70),
+                 validation_counts: tuple[int, int] | None = None) -> list[Path]:
     """Write every figure (PNG), ``summary.json`` and ``summary.md`` into ``out_dir``; return the paths.
 
     ``groups``: group name → xarray Dataset as stored ("reference", "bounds", "validation"; optionally
@@ -804,7 +805,9 @@ def write_report(groups: dict[str, xr.Dataset], out_dir: Path, *, claims: list[d
     :func:`_falsification_rounds`); without it ``falsification.png`` is skipped (said in the summary).
     ``timings``: stage → seconds. ``max_drawn``: validation trajectories drawn per time-series panel
     (those leaving the bounds always first). ``dzeta_window``: (t0, t1) in s, or "auto" (around the
-    first time the ẏCoM compensation switches on).
+    first time the ẏCoM compensation switches on). ``validation_counts``: (samples, failed) of the whole
+    validation set when ``groups["validation"]`` holds only a subset of it for the figures (then
+    ``containment`` must be given, computed over the whole set).
     """
     t_start = _time.perf_counter()
     out_dir = Path(out_dir)
@@ -815,11 +818,21 @@ def write_report(groups: dict[str, xr.Dataset], out_dir: Path, *, claims: list[d
     notes: list[str] = []
     paths: list[Path] = []
     n_valid = d.values["x"].shape[0] if d.values["x"] is not None else 0
-    drawn = min(n_valid, max_drawn)
+    n_loaded = n_valid
+    if validation_counts is not None:
+        if containment is None:
+            raise ValueError("write_report: validation_counts needs the containment of the whole set")
+        d.n_validation, d.n_failed = validation_counts
+        n_valid = d.n_validation - d.n_failed
+    drawn = min(n_loaded, max_drawn)
     val_txt = f"; blue: {drawn} of {n_valid} validation trajectories" if n_valid else ""
-    if n_valid > max_drawn:
-        notes.append(f"time-series figures draw {max_drawn} of the {n_valid} validation trajectories "
-                     "(every trajectory leaving the bounds first, then evenly spaced); the CoM clouds show all.")
+    if n_loaded < n_valid:
+        notes.append(f"figures are drawn from {n_loaded} of the {n_valid} valid validation trajectories (every "
+                     "trajectory leaving the bounds first, then evenly spaced); containment counts all of them.")
+    if n_loaded > max_drawn:
+        notes.append(f"time-series figures draw {max_drawn} of the {n_loaded} validation trajectories "
+                     "(every trajectory leaving the bounds first, then evenly spaced); the CoM clouds show all "
+                     f"{n_loaded}.")
     if d.n_failed:
         notes.append(f"{d.n_failed} of {d.n_validation} validation samples failed to integrate; excluded from the "
                      "figures and the containment fractions.")

@@ -10,7 +10,7 @@ import xarray as xr
 import zarr
 
 from sts_core.claims import headline_claims
-from sts_core.validation import containment
+from sts_core.validation import ContainmentAccumulator
 
 from .report import write_report
 
@@ -23,37 +23,81 @@ def _open(path: Path, group: str) -> xr.Dataset | None:
     return xr.open_zarr(path, group=group, consolidated=False)
 
 
-def containment_of(values: xr.Dataset, bounds: xr.Dataset) -> dict[str, dict]:
-    """Fraction of (sample, time, component) points of each of x, y, u inside Proposition 1's bounds."""
-    ok = values["status"].values == 0
+def containment_of(values: xr.Dataset, bounds: xr.Dataset | dict[str, xr.Dataset]) -> dict:
+    """Fraction of (sample, time, component) points of each of x, y, u inside Proposition 1's bounds,
+    read chunk by chunk (memory: one chunk, whatever the number of samples). ``bounds`` is one group or
+    a mapping name → group; the result is keyed the same way, each with an
+    ``outside_samples`` array of the samples leaving that group's bounds."""
+    many = isinstance(bounds, dict)
+    bounds = bounds if many else {"": bounds}
+    acc = {(b, sym): ContainmentAccumulator(ds[f"{sym}_lower"].values, ds[f"{sym}_upper"].values,
+                                            names=list(ds[dim].values))
+           for b, ds in bounds.items() for sym, dim in SYSTEM_DIMS.items()}
+    n = values.sizes["sample"]
+    step = int(values.attrs.get("chunk_size", n)) or n
+    for start in range(0, n, step):
+        block = values.isel(sample=slice(start, start + step))[["status", *SYSTEM_DIMS]].load()
+        ok = block["status"].values == 0
+        for sym in SYSTEM_DIMS:
+            V = block[sym].values.copy()
+            V[~ok] = np.nan  # failed samples: excluded and counted
+            for b in bounds:
+                acc[b, sym].add(V, start)
     out = {}
-    for sym, dim in SYSTEM_DIMS.items():
-        V = values[sym].values.copy()
-        V[~ok] = np.nan  # failed samples: excluded and counted
-        out[sym] = containment(V, bounds[f"{sym}_lower"].values, bounds[f"{sym}_upper"].values,
-                               names=list(bounds[dim].values)).to_dict()
-    return out
+    for b in bounds:
+        out[b] = {sym: acc[b, sym].result().to_dict() for sym in SYSTEM_DIMS}
+        out[b]["outside_samples"] = np.unique(np.concatenate([acc[b, s].outside_sample_indices() for s in SYSTEM_DIMS]))
+    return out if many else out[""]
 
 
-def report_from_store(store_path: str | Path, out_dir: Path) -> list[Path]:
+def figure_subset(n: int, outside: np.ndarray, limit: int) -> np.ndarray:
+    """At most ``limit`` sample indices for the figures: those leaving the bounds first, then evenly spaced."""
+    if n <= limit:
+        return np.arange(n)
+    first = outside[:limit]
+    rest = np.setdiff1d(np.arange(n), first)
+    k = limit - len(first)
+    pick = rest[np.linspace(0, len(rest) - 1, k).round().astype(int)] if k > 0 else np.array([], dtype=int)
+    return np.sort(np.concatenate([first, pick]))
+
+
+def report_from_store(store_path: str | Path, out_dir: Path, max_figure_samples: int = 2000) -> list[Path]:
+    """The report of a finished store. Containment reads the validation and corner groups chunk by
+    chunk; the figures load at most ``max_figure_samples`` validation trajectories (every one leaving
+    the bounds first), so memory does not grow with the number of samples."""
     path = Path(store_path)
     if not (path / "zarr.json").exists():
         raise FileNotFoundError(f"{path}: no sts-reach store here")
-    groups = {g: ds for g in ("reference", "bounds", "validation", "corners", "falsified")
-              if (ds := _open(path, g)) is not None}
-    if "bounds" not in groups:
+    lazy = {g: ds for g in ("reference", "bounds", "validation", "corners", "falsified")
+            if (ds := _open(path, g)) is not None}
+    if "bounds" not in lazy:
         raise FileNotFoundError(f"{path}: the analysis has not finished (no bounds group); run `sts-reach run`")
-    groups = {g: ds.load() for g, ds in groups.items()}
+    groups = {g: lazy[g].load() for g in ("reference", "bounds", "falsified") if g in lazy}
     ref, bounds = groups["reference"], groups["bounds"]
-    contained = containment_of(groups["validation"], bounds) if "validation" in groups else None
+    targets = {k: groups[k] for k in ("bounds", "falsified") if k in groups}
+    contained = extra_val = None
     extra: dict = {}
-    if "corners" in groups:
-        extra["corners_in_bounds"] = containment_of(groups["corners"], bounds)
-    if "falsified" in groups:
-        if "validation" in groups:
-            extra["validation_in_falsified"] = containment_of(groups["validation"], groups["falsified"])
-        if "corners" in groups:
-            extra["corners_in_falsified"] = containment_of(groups["corners"], groups["falsified"])
+    if "validation" in lazy:
+        c = containment_of(lazy["validation"], targets)
+        outside = c["bounds"].pop("outside_samples")
+        contained = c["bounds"]
+        if "falsified" in c:
+            c["falsified"].pop("outside_samples")
+            extra_val = c["falsified"]
+        n = lazy["validation"].sizes["sample"]
+        keep = figure_subset(n, outside, max_figure_samples)
+        groups["validation"] = lazy["validation"].isel(sample=keep).load()
+        status = np.asarray(zarr.open_array(path / "validation" / "status", mode="r")[:])
+        validation_counts = (n, int(np.sum(status != 0)))
+    else:
+        validation_counts = None
+    if "corners" in lazy:
+        c = containment_of(lazy["corners"], targets)
+        extra["corners_in_bounds"] = {k: v for k, v in c["bounds"].items() if k != "outside_samples"}
+        if "falsified" in c:
+            extra["corners_in_falsified"] = {k: v for k, v in c["falsified"].items() if k != "outside_samples"}
+    if extra_val is not None:
+        extra["validation_in_falsified"] = extra_val
     claims = headline_claims(ref["time"].values, *(bounds[f"{s}_{side}"].values for s in "xyu" for side in ("lower", "upper")),
                              ref["x_hat"].values, ref["y_hat"].values, ref["u_hat"].values,
                              containment={k: v["fraction_inside"] for k, v in (contained or {}).items()})
@@ -61,7 +105,7 @@ def report_from_store(store_path: str | Path, out_dir: Path) -> list[Path]:
     falsification = json.loads(groups["falsified"].attrs["record"]) if "falsified" in groups else None
     timings = json.loads(bounds.attrs.get("timings", "{}")) or None
     files = write_report(groups, Path(out_dir), claims=[c.to_dict() for c in claims], containment=contained,
-                         falsification=falsification, timings=timings)
+                         falsification=falsification, timings=timings, validation_counts=validation_counts)
     summary_path = Path(out_dir) / "summary.json"
     summary = json.loads(summary_path.read_text())
     summary.update({"store": str(path), "config_hash": attrs["config_hash"], "vertices": json.loads(bounds.attrs.get("vertices", "{}")),

@@ -11,7 +11,8 @@ import zarr
 from storage.store import Store
 
 
-def store_status(path: str | Path) -> dict:
+def store_status(path: str | Path, verify: bool = False) -> dict:
+    """Chunks done, missing and damaged per sample group; ``verify`` also reads every chunk back."""
     path = Path(path)
     if not (path / "zarr.json").exists():
         raise FileNotFoundError(f"{path}: no sts-reach store here")
@@ -24,9 +25,9 @@ def store_status(path: str | Path) -> dict:
         if not store.has_group(group):
             continue
         done = store.completed(group)
-        damaged = store.damaged_chunks(group, np.flatnonzero(done))
+        damaged = store.damaged_chunks(group, np.flatnonzero(done), verify=verify)
         missing = sorted(set(np.flatnonzero(~done).tolist()) | set(damaged))
-        status = store.open(group)["status"].values
+        status = store.read_region(group, "status", slice(None))
         out["groups"][group] = {"chunks": int(done.size), "complete": int(done.sum()) - len(damaged),
                                 "missing": missing, "damaged": damaged,
                                 "failed_samples": int(np.sum(status > 0))}

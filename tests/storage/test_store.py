@@ -56,3 +56,44 @@ def test_a_folder_that_is_not_a_store_is_refused(tmp_path):
     with pytest.raises(StoreError, match="not an sts-reach store"):
         _store(tmp_path)
     assert (tmp_path / "s.zarr" / "notes.txt").read_text() == "mine"
+
+
+def _written_validation_store(tmp_path):
+    store = _store(tmp_path)
+    time = np.linspace(0, 1, 3)
+    store.init_sample_group("validation", np.ones((6, 12)), time, 3, {"x": (3, 6), "y": (3, 4), "u": (3, 4)})
+    for c in (0, 1):
+        store.write_chunk("validation", c, {"x": np.full((3, 3, 6), c + 0.5), "y": np.zeros((3, 3, 4)),
+                                            "u": np.ones((3, 3, 4)), "status": np.zeros(3, dtype="i1")})
+    return store
+
+
+def test_completion_record_holds_each_file_size_and_the_check_reads_no_data(tmp_path, monkeypatch):
+    store = _written_validation_store(tmp_path)
+    rec = store.open("validation")["chunk_nbytes"]
+    assert list(rec.chunk_array.values) == ["status", "u", "x", "y"]
+    sizes = rec.values
+    # y is all zeros, but the fill value is NaN, so every array has a file for each chunk
+    assert sizes.shape == (2, 4) and np.all(sizes > 0)
+    assert sizes[0, 2] == (store.path / "validation" / "x" / "c" / "0" / "0" / "0").stat().st_size
+    # the default check stats files only: it must not read chunk data
+    monkeypatch.setattr(Store, "_unreadable_chunks", lambda *a: pytest.fail("read chunk data"))
+    assert store.damaged_chunks("validation", [0, 1]) == []
+
+
+def test_size_check_finds_deleted_and_truncated_files_and_verify_finds_corruption(tmp_path):
+    store = _written_validation_store(tmp_path)
+    x0 = store.path / "validation" / "x" / "c" / "0" / "0" / "0"
+    x0.write_bytes(x0.read_bytes()[:-1])  # truncated
+    (store.path / "validation" / "u" / "c" / "1" / "0" / "0").unlink()  # deleted
+    assert store.damaged_chunks("validation", [0, 1]) == [0, 1]
+    assert store.missing_chunks("validation") == [0, 1]
+
+    store = _written_validation_store(tmp_path / "b")
+    f = store.path / "validation" / "y" / "c" / "1" / "0" / "0"
+    f.write_bytes(b"\0" * f.stat().st_size)  # same size, garbage: only reading it back tells
+    assert store.damaged_chunks("validation", [0, 1]) == []
+    assert store.damaged_chunks("validation", [0, 1], verify=True) == [1]
+    store.invalidate_chunks("validation", [1])
+    assert store.missing_chunks("validation") == [1]
+    assert store.open("validation")["chunk_nbytes"].values[1].tolist() == [-1] * 4

@@ -72,3 +72,22 @@ def test_all_failed_and_bad_input(case):
         containment(V[0], lower, upper)
     with pytest.raises(ValueError, match="finite"):
         containment(V, lower * np.nan, upper)
+
+
+def test_blockwise_accumulation_equals_the_whole_array():
+    from sts_core.validation import ContainmentAccumulator
+
+    rng = np.random.default_rng(5)
+    T, n_out = 7, 3
+    lower, upper = -np.ones((T, n_out)), np.ones((T, n_out))
+    upper[2, 1] = lower[2, 1]  # a zero width: relative excess inf there
+    V = rng.normal(scale=0.6, size=(53, T, n_out))
+    V[[4, 40]] = np.nan  # failed samples in two blocks
+    whole = containment(V, lower, upper, rtol=1e-3, names=["a", "b", "c"]).to_dict()
+    acc = ContainmentAccumulator(lower, upper, rtol=1e-3, names=["a", "b", "c"])
+    for s in range(0, 53, 10):
+        acc.add(V[s:s + 10], start=s)
+    assert acc.result().to_dict() == whole
+    assert whole["n_outside"] > 0 and whole["n_failed"] == 2
+    outside = np.flatnonzero(np.any((V < lower - 1e-3) | (V > upper + 1e-3), axis=(1, 2)) & np.all(np.isfinite(V), axis=(1, 2)))
+    np.testing.assert_array_equal(acc.outside_sample_indices(), outside)

@@ -68,6 +68,19 @@ def test_end_to_end_on_a_local_cluster(tmp_path, small_config):
     assert summary["containment"]["x"]["n_samples"] == 16
     assert "| claim | paper | ours |" in (out / "summary.md").read_text()
 
+    # Containment is read chunk by chunk (2 chunks of 8) and equals it on the whole array at once;
+    # figures from a subset of 5 trajectories leave the containment numbers as they are.
+    from sts_core.validation import containment
+    from workflow.reporting import report_from_store
+
+    V = validation.x.values
+    whole = containment(V, bounds.x_lower.values, bounds.x_upper.values, names=list(bounds.state.values)).to_dict()
+    assert summary["containment"]["x"] == json.loads(json.dumps(whole))
+    report_from_store(store, tmp_path / "subset", max_figure_samples=5)
+    subset = json.loads((tmp_path / "subset" / "summary.json").read_text())
+    assert subset["containment"] == summary["containment"] and subset["n_validation"] == 16
+    assert any("drawn from 5 of the 16" in n for n in subset["notes"])
+
     # Re-running a finished store computes nothing.
     again = json.loads(sts_reach("run", "--config", str(small_config), "--store", str(store), "--serial",
                                  "--no-report").stdout)
