@@ -51,14 +51,83 @@ def scipy_baseline(config: RunConfig, n: int = 2) -> dict:
     return {"samples": n, "seconds_per_sample": round(per_sample, 3), "rhs_per_sample": nfev // n}
 
 
-def run_bench(samples: int = 500, workers: int | None = None, baseline_samples: int = 2,
-              pipeline: bool = True) -> dict:
+def profile_chunk(config: RunConfig, top: int = 12) -> list[dict]:
+    """cProfile of one sample chunk's integration (the hot stage), one thread: the functions with the
+    most own time."""
+    import cProfile
+    import pstats
+
     from sts_core import integrate, latin_hypercube
 
-    config = RunConfig.from_dict({"sampling": {"samples": samples, "validation_samples": samples}})
+    from .tasks import limit_threads
+
+    pr = config.problem
+    P = latin_hypercube(pr.box, config["sampling"]["chunk_size"], 5)
+    limit_threads(1)
+    prof = cProfile.Profile()
+    prof.runcall(integrate, pr.closed_loop, P, pr.t_eval, rtol=pr.rtol, atol=pr.atol)
+    limit_threads(None)
+    stats = pstats.Stats(prof).stats
+    rows = sorted(stats.items(), key=lambda kv: -kv[1][2])[:top]
+    return [{"function": f"{Path(f).name}:{line}({name})", "calls": int(nc), "own_s": round(tt, 4), "cumulative_s": round(ct, 4)}
+            for (f, line, name), (_, nc, tt, ct, _) in rows]
+
+
+class _RSSPoller:
+    """Peak resident memory of this process, sampled every ``interval`` seconds while in the block."""
+
+    def __init__(self, interval: float = 0.5):
+        import threading
+
+        import psutil
+
+        self._proc, self._interval, self.peak = psutil.Process(), interval, 0
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._poll, daemon=True)
+
+    def _poll(self) -> None:
+        while not self._stop.is_set():
+            self.peak = max(self.peak, self._proc.memory_info().rss)
+            self._stop.wait(self._interval)
+
+    def __enter__(self):
+        self._thread.start()
+        return self
+
+    def __exit__(self, *exc):
+        self._stop.set()
+        self._thread.join()
+
+
+def _worker_peak_rss() -> float:
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+
+
+def task_statistics(summaries: list[dict]) -> dict[str, dict]:
+    """Per sample group: tasks, median task seconds and seconds per sample (the per-chunk cost that
+    makes the whole cost linear in the sample count, or not)."""
+    out = {}
+    for group in sorted({s["group"] for s in summaries}):
+        rows = [s for s in summaries if s["group"] == group]
+        sec = np.array([s["seconds"] for s in rows])
+        per = np.array([s["seconds"] / s["samples"] for s in rows])
+        out[group] = {"tasks": len(rows), "samples": int(sum(s["samples"] for s in rows)),
+                      "median_task_s": round(float(np.median(sec)), 3),
+                      "median_ms_per_sample": round(1000 * float(np.median(per)), 2),
+                      "steps_median": int(np.median([s["steps"] for s in rows]))}
+    return out
+
+
+def run_bench(samples: int = 500, workers: int | None = None, baseline_samples: int = 2,
+              pipeline: bool = True, validation_samples: int | None = None, accuracy_samples: int = 8,
+              store_dir: str | Path | None = None) -> dict:
+    from sts_core import integrate, latin_hypercube
+
+    n_val = samples if validation_samples is None else validation_samples
+    config = RunConfig.from_dict({"sampling": {"samples": samples, "validation_samples": n_val}})
     out: dict = {"machine": {"cpus": os.cpu_count(), "python": platform.python_version(),
                              "processor": platform.processor() or platform.machine()},
-                 "samples": samples, "stages": {}}
+                 "samples": samples, "validation_samples": n_val, "stages": {}}
 
     pr = config.problem
     _, t = _timed(lambda: pr.closed_loop)
@@ -72,13 +141,21 @@ def run_bench(samples: int = 500, workers: int | None = None, baseline_samples: 
     t.update({"samples_per_s": round(n_inproc / t["wall_s"], 1), "steps": sol.n_steps,
               "rejected_steps": sol.n_rejected, "rhs_evaluations_per_sample": sol.n_rhs})
     out["stages"]["sensitivity integration (in-process, all cores)"] = t
+    del sol
     _, t = _timed(lambda: integrate(pr.closed_loop, P, pr.t_eval, sensitivities=False, rtol=pr.rtol, atol=pr.atol))
     out["stages"]["simulation without sensitivities (in-process)"] = t
+    out["profile_of_one_sample_chunk"] = profile_chunk(config)
 
     base = scipy_baseline(config, baseline_samples)
     per_sample = out["stages"]["sensitivity integration (in-process, all cores)"]["wall_s"] / n_inproc
     base["speedup_batched_vs_per_sample"] = round(base["seconds_per_sample"] / per_sample, 1)
     out["baseline_solve_ivp"] = base
+    out["peak_rss_MiB_before_pipeline"] = _peak_rss_mib()["this_process"]
+
+    if accuracy_samples:
+        from .accuracy import accuracy_check
+
+        out["accuracy"] = accuracy_check(config, accuracy_samples)
 
     if pipeline:
         from distributed import Client, LocalCluster
@@ -88,10 +165,10 @@ def run_bench(samples: int = 500, workers: int | None = None, baseline_samples: 
         from .reporting import report_from_store
 
         n_workers = workers or os.cpu_count() or 1
-        with tempfile.TemporaryDirectory() as tmp, \
+        with tempfile.TemporaryDirectory(dir=store_dir) as tmp, \
                 LocalCluster(n_workers=n_workers, threads_per_worker=1, host="127.0.0.1",
                              dashboard_address=None) as cluster, \
-                Client(cluster) as client:
+                Client(cluster) as client, _RSSPoller() as rss:
             start = time.perf_counter()
             record = run_analysis(config, Path(tmp) / "bench.zarr", DaskExecutor(client, show_progress=False),
                                   log=lambda m: None)
@@ -100,11 +177,12 @@ def run_bench(samples: int = 500, workers: int | None = None, baseline_samples: 
             report_from_store(Path(tmp) / "bench.zarr", Path(tmp) / "report")
             report = time.perf_counter() - start
             size = sum(f.stat().st_size for f in (Path(tmp) / "bench.zarr").rglob("*") if f.is_file())
-        n_chunks = -(-samples // config["sampling"]["chunk_size"])
+            worker_rss = sorted(round(v, 1) for v in client.run(_worker_peak_rss).values())
         out["pipeline"] = {"workers": n_workers, "phases_s": record.timings, "report_s": round(report, 3),
-                           "integration_s_per_1000_samples": round(1000 * record.timings["integrations"] / (2 * samples), 3),
-                           "sample_chunks": n_chunks,
+                           "tasks": task_statistics(record.task_summaries),
                            "total_s": round(analysis + report, 3), "store_MiB": round(size / 2**20, 1),
+                           "peak_rss_MiB": {"client_during_pipeline": round(rss.peak / 2**20, 1),
+                                            "workers": worker_rss},
                            "vertices": record.vertices, "falsification": record.falsification}
         out["pipeline"]["ratio_to_paper_5.9h"] = round(5.9 * 3600 / out["pipeline"]["total_s"], 1)
     out["peak_rss_MiB"] = _peak_rss_mib()

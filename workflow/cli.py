@@ -94,7 +94,14 @@ def cmd_report(args) -> int:
 def cmd_bench(args) -> int:
     from .bench import run_bench
 
-    print(json.dumps(run_bench(samples=args.samples, workers=args.workers), indent=2))
+    for name in ("samples", "validation_samples", "accuracy_samples"):
+        value = getattr(args, name)
+        if value is not None and value < (1 if name == "samples" else 0):
+            print(f"sts-reach bench: --{name.replace('_', '-')} must be {'positive' if name == 'samples' else 'non-negative'}, "
+                  f"got {value}", file=sys.stderr)
+            return 2
+    print(json.dumps(run_bench(samples=args.samples, workers=args.workers, validation_samples=args.validation_samples,
+                               accuracy_samples=args.accuracy_samples, store_dir=args.store_dir), indent=2))
     return 0
 
 
@@ -127,8 +134,12 @@ def main(argv: list[str] | None = None) -> int:
     report.set_defaults(func=cmd_report)
 
     bench = sub.add_parser("bench", help="the benchmark, as JSON")
-    bench.add_argument("--samples", type=int, default=500)
-    bench.add_argument("--workers", type=int, default=None)
+    bench.add_argument("--samples", type=int, default=500, help="P_b samples of the pipeline run (default 500)")
+    bench.add_argument("--validation-samples", type=int, default=None, help="P_s samples (default: as many as --samples)")
+    bench.add_argument("--workers", type=int, default=None, help="workers of the local cluster (default: one per core)")
+    bench.add_argument("--accuracy-samples", type=int, default=8,
+                       help="samples of the fast-path vs tight-tolerance accuracy check (0: skip; ~6 s per sample)")
+    bench.add_argument("--store-dir", default=None, help="folder for the temporary store (default: the system's temp)")
     bench.set_defaults(func=cmd_bench)
 
     args = parser.parse_args(argv)
