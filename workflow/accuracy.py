@@ -9,12 +9,13 @@ import time
 
 import numpy as np
 
-from sts_core import integrate, latin_hypercube, output_sensitivity, zeta
+from sts_core import integrate, latin_hypercube, output_sensitivity
 from sts_core.bounds import sampled_bounds
 from sts_core.closed_loop import NumpyClosedLoop, input_sensitivity
 from sts_core.overapprox import over_approximate
 
 from .config import RunConfig
+from .tasks import outputs_and_inputs
 
 SYMBOLS = (("x", slice(0, 6)), ("y", slice(6, 10)), ("u", slice(10, 14)))
 
@@ -24,14 +25,14 @@ def over_approximation(config: RunConfig, system, P: np.ndarray, rtol: float, at
     ``system`` at (rtol, atol): {"S_lower", "S_upper", "lower", "upper"}, (T, 14[, 12])."""
     pr = config.problem
     t = pr.t_eval
-    K = pr.closed_loop.schedule(t)
+    K_lqr = pr.closed_loop.schedule(t)[2]
     sol = integrate(system, P, t, rtol=rtol, atol=atol)
-    S = np.concatenate([sol.S_x, output_sensitivity(sol.x, sol.S_x, P[:, None, :]), input_sensitivity(K[2], sol.S_x)], axis=2)
+    S = np.concatenate([sol.S_x, output_sensitivity(sol.x, sol.S_x, P[:, None, :]), input_sensitivity(K_lqr, sol.S_x)], axis=2)
     S_lower, S_upper = (np.asarray(b) for b in sampled_bounds(S, 0))
 
     def evaluate(vertices: np.ndarray) -> np.ndarray:
         x = integrate(system, vertices, t, sensitivities=False, rtol=rtol, atol=atol).x
-        return np.concatenate([x, zeta(x, vertices[:, None, :]), pr.closed_loop.feedback(K, x)], axis=2)
+        return np.concatenate([x, *outputs_and_inputs(config, x, vertices)], axis=2)
 
     oa = over_approximate(S_lower, S_upper, pr.box.lower, pr.box.upper, evaluate)
     return {"S_lower": S_lower, "S_upper": S_upper, "lower": oa.lower, "upper": oa.upper, "vertices": oa.n_vertices}
@@ -63,6 +64,10 @@ def accuracy_check(config: RunConfig, n_samples: int = 16, rtol: float = 1e-12, 
         row = {side: float(np.max(_relative(fast[side][:, sl], ref[side][:, sl], ref["lower"][:, sl],
                                             ref["upper"][:, sl], floor))) for side in ("lower", "upper")}
         worst = max(worst, row["lower"], row["upper"])
+        # every entry, the small-width ones included, against its component's largest width
+        largest = (ref["upper"][:, sl] - ref["lower"][:, sl]).max(axis=0)
+        row["all_entries_over_largest_width"] = float(max(
+            np.max(np.abs(fast[side][:, sl] - ref[side][:, sl]) / largest) for side in ("lower", "upper")))
         row["S_bounds"] = float(max(np.max(_relative(fast[f"S_{side}"][:, sl], ref[f"S_{side}"][:, sl],
                                                      ref["S_lower"][:, sl], ref["S_upper"][:, sl], floor))
                                     for side in ("lower", "upper")))
