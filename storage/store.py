@@ -187,7 +187,7 @@ class Store:
         part = xr.Dataset({name: (VARIABLES[group][name][0], values) for name, values in data.items()})
         part.to_zarr(self.path, group=group, region={"sample": region}, **_ZARR)
         g = zarr.open_group(self.path / group, mode="r+")
-        g["chunk_nbytes"][chunk] = self._chunk_file_sizes(group, chunk)
+        g["chunk_nbytes"][chunk] = self._chunk_file_sizes(group, [chunk])[0]
         _after_chunk_data_hook(self, group, chunk)
         g["chunk_complete"][chunk] = 1
 
@@ -195,15 +195,17 @@ class Store:
         """The chunked arrays of ``group`` whose files the completion record describes."""
         return [str(v) for v in zarr.open_array(self.path / group / "chunk_array", mode="r")[:]]
 
-    def _chunk_file_sizes(self, group: str, chunk: int) -> np.ndarray:
-        """Bytes of each chunked array's file for ``chunk`` (0 where Zarr wrote none: all fill value)."""
-        sizes = []
-        for name in self.chunk_arrays(group):
-            arr = zarr.open_array(self.path / group / name, mode="r")
-            key = arr.metadata.encode_chunk_key((chunk,) + (0,) * (arr.ndim - 1))
-            f = self.path / group / name / key
-            sizes.append(f.stat().st_size if f.exists() else 0)
-        return np.array(sizes, dtype="i8")
+    def _chunk_file_sizes(self, group: str, chunks: list[int]) -> np.ndarray:
+        """Bytes of each chunked array's file for each of ``chunks``, (len(chunks), n_arrays); 0 where
+        Zarr wrote none (a chunk of only the fill value)."""
+        names = self.chunk_arrays(group)
+        sizes = np.zeros((len(chunks), len(names)), dtype="i8")
+        for j, name in enumerate(names):
+            arr, folder = zarr.open_array(self.path / group / name, mode="r"), self.path / group / name
+            for i, c in enumerate(chunks):
+                f = folder / arr.metadata.encode_chunk_key((c,) + (0,) * (arr.ndim - 1))
+                sizes[i, j] = f.stat().st_size if f.exists() else 0
+        return sizes
 
     def read_region(self, group: str, name: str, region: slice) -> np.ndarray:
         """``group/name`` over a sample region, read with Zarr directly.
@@ -236,9 +238,9 @@ class Store:
         chunks = [int(c) for c in chunks]
         if not chunks:
             return []
-        recorded = np.asarray(zarr.open_array(self.path / group / "chunk_nbytes", mode="r")[:])
-        bad = [c for c in chunks if np.any(recorded[c] < 0)
-               or not np.array_equal(self._chunk_file_sizes(group, c), recorded[c])]
+        recorded = np.asarray(zarr.open_array(self.path / group / "chunk_nbytes", mode="r")[:])[chunks]
+        on_disk = self._chunk_file_sizes(group, chunks)
+        bad = [c for c, r, d in zip(chunks, recorded, on_disk) if np.any(r < 0) or not np.array_equal(r, d)]
         if verify:
             bad = sorted(set(bad) | set(self._unreadable_chunks(group, chunks)))
         return bad
