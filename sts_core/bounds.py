@@ -19,7 +19,7 @@ result the finiteness check is attached to the graph (``map_blocks``) and raises
 from __future__ import annotations
 
 import warnings
-from typing import Any
+from typing import Any, Iterable
 
 import numpy as np
 
@@ -90,3 +90,20 @@ def widen_bounds(S_lower: np.ndarray, S_upper: np.ndarray, S: np.ndarray, axis: 
     else:
         lo = up = S
     return np.fmin(S_lower, lo), np.fmax(S_upper, up)
+
+
+def combine_bounds(parts: Iterable[tuple[np.ndarray, np.ndarray]], *, check: bool = True
+                   ) -> tuple[np.ndarray, np.ndarray]:
+    """The sampled bounds of a union of sample sets from the bounds of each (elementwise fmin/fmax:
+    an entry with no finite sample in one part takes the others'), so that `eq:SamplingApproach` over
+    many samples can be computed part by part. ``check`` as in :func:`sampled_bounds`, on the union."""
+    lower = upper = None
+    for lo, up in parts:
+        lo, up = np.asarray(lo, dtype=float), np.asarray(up, dtype=float)
+        lower = lo if lower is None else np.fmin(lower, lo)
+        upper = up if upper is None else np.fmax(upper, up)
+    if lower is None:
+        raise ValueError("combine_bounds: no parts")
+    if check:
+        _check_finite_block(lower, which="lower"), _check_finite_block(upper, which="upper")
+    return lower, upper

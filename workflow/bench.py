@@ -104,18 +104,39 @@ def _worker_peak_rss() -> float:
 
 
 def task_statistics(summaries: list[dict]) -> dict[str, dict]:
-    """Per sample group: tasks, median task seconds and seconds per sample (the per-chunk cost that
-    makes the whole cost linear in the sample count, or not)."""
+    """Per sample group: tasks, median task seconds and milliseconds per sample (the per-chunk cost
+    that makes the whole cost linear in the sample count, or not), also over the first and the last
+    third of the group's tasks by start time (a drift there is the code's, or the machine's: compare
+    ``machine_check``)."""
     out = {}
     for group in sorted({s["group"] for s in summaries}):
-        rows = [s for s in summaries if s["group"] == group]
+        rows = sorted((s for s in summaries if s["group"] == group), key=lambda s: s["started"])
         sec = np.array([s["seconds"] for s in rows])
-        per = np.array([s["seconds"] / s["samples"] for s in rows])
+        per = 1000 * np.array([s["seconds"] / s["samples"] for s in rows])
+        third = max(1, len(rows) // 3)
         out[group] = {"tasks": len(rows), "samples": int(sum(s["samples"] for s in rows)),
                       "median_task_s": round(float(np.median(sec)), 3),
-                      "median_ms_per_sample": round(1000 * float(np.median(per)), 2),
+                      "median_ms_per_sample": round(float(np.median(per)), 2),
+                      "median_ms_per_sample_first_third": round(float(np.median(per[:third])), 2),
+                      "median_ms_per_sample_last_third": round(float(np.median(per[-third:])), 2),
                       "steps_median": int(np.median([s["steps"] for s in rows]))}
     return out
+
+
+def machine_check(config: RunConfig, repeats: int = 3) -> float:
+    """Median seconds of one fixed workload (a 50-sample chunk with sensitivities, one thread), timed
+    at the start and at the end of the benchmark: on a shared machine, the two differ when the
+    machine's speed changed in between."""
+    from sts_core import integrate, latin_hypercube
+
+    from .tasks import limit_threads
+
+    pr = config.problem
+    P = latin_hypercube(pr.box, 50, 5)
+    limit_threads(1)
+    _, t = _timed(lambda: integrate(pr.closed_loop, P, pr.t_eval, rtol=pr.rtol, atol=pr.atol), repeats)
+    limit_threads(None)
+    return t["wall_s"]
 
 
 def run_bench(samples: int = 500, workers: int | None = None, baseline_samples: int = 2,
@@ -145,6 +166,7 @@ def run_bench(samples: int = 500, workers: int | None = None, baseline_samples: 
     _, t = _timed(lambda: integrate(pr.closed_loop, P, pr.t_eval, sensitivities=False, rtol=pr.rtol, atol=pr.atol))
     out["stages"]["simulation without sensitivities (in-process)"] = t
     out["profile_of_one_sample_chunk"] = profile_chunk(config)
+    out["machine_check_s"] = {"start": machine_check(config)}
 
     base = scipy_baseline(config, baseline_samples)
     per_sample = out["stages"]["sensitivity integration (in-process, all cores)"]["wall_s"] / n_inproc
@@ -185,5 +207,7 @@ def run_bench(samples: int = 500, workers: int | None = None, baseline_samples: 
                                             "workers": worker_rss},
                            "vertices": record.vertices, "falsification": record.falsification}
         out["pipeline"]["ratio_to_paper_5.9h"] = round(5.9 * 3600 / out["pipeline"]["total_s"], 1)
+    out["machine_check_s"]["end"] = machine_check(config)
+    out["machine_check_s"]["end_over_start"] = round(out["machine_check_s"]["end"] / out["machine_check_s"]["start"], 2)
     out["peak_rss_MiB"] = _peak_rss_mib()
     return out

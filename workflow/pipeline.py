@@ -20,7 +20,7 @@ import xarray as xr
 
 from sts_core import latin_hypercube, output_sensitivity, zeta
 from sts_core.closed_loop import input_sensitivity
-from sts_core.bounds import sampled_bounds
+from sts_core.bounds import combine_bounds, sampled_bounds
 from sts_core.falsification import Falsification, falsify
 from sts_core.overapprox import OverApproximation, over_approximate
 from storage.lock import RunLock
@@ -31,6 +31,7 @@ from .tasks import falsification_start, outputs_and_inputs, run_chunk, simulate_
 
 SYSTEMS = (("x", "state", slice(0, 6)), ("y", "output", slice(6, 10)), ("u", "input", slice(10, 14)))
 VERTEX_CHUNK = 256
+BOUNDS_WINDOW = 64  # sample chunks per graph of the sampled bounds
 
 
 def package_version() -> str:
@@ -97,12 +98,12 @@ def pending_chunks(store: Store, groups: list[str]) -> dict[str, list[int]]:
     return out
 
 
-def lazy_sensitivities(config: RunConfig, store: Store) -> tuple[xr.DataArray, xr.DataArray, xr.DataArray, int]:
-    """S^x, S^y (`eq:sensitivity y`) and S^u (`eq:sensitivity u reduced`) of the successful samples,
-    lazily over the store's chunks; and the number of failed samples (excluded)."""
-    ds = store.open_complete("samples")
+def lazy_sensitivities(config: RunConfig, store: Store, samples: slice = slice(None)
+                       ) -> tuple[xr.DataArray, xr.DataArray, xr.DataArray]:
+    """S^x, S^y (`eq:sensitivity y`) and S^u (`eq:sensitivity u reduced`) of the successful samples
+    among ``samples``, lazily over the store's chunks (the graph covers those chunks only)."""
+    ds = store.open("samples").isel(sample=samples)
     ok = ds["status"] == 0
-    n_failed = int((~ok).sum())
     S_x = ds["S_x"].where(ok)
     S_y = xr.apply_ufunc(
         lambda x, S, p: output_sensitivity(x, S, p[:, None, :]), ds["x"], S_x, ds["p"],
@@ -116,7 +117,23 @@ def lazy_sensitivities(config: RunConfig, store: Store) -> tuple[xr.DataArray, x
         lambda S: input_sensitivity(K, S), S_x, input_core_dims=[["time", "state", "param"]],
         output_core_dims=[["time", "input", "param"]], dask="parallelized", output_dtypes=[float],
         dask_gufunc_kwargs={"output_sizes": {"input": 4}}).assign_coords(input=reference["input"])
-    return S_x, S_y, S_u, n_failed
+    return S_x, S_y, S_u
+
+
+def sampled_sensitivity_bounds(config: RunConfig, store: Store, executor) -> tuple[dict, int]:
+    """Sampled bounds of S^x, S^y and S^u (`eq:SamplingApproach`), reduced on the cluster out of core,
+    window by window of BOUNDS_WINDOW sample chunks: each window's graph has a fixed size, so the
+    client's (and the scheduler's) memory does not grow with the number of samples."""
+    store.open_complete("samples")  # refuses an incomplete group
+    status = store.read_region("samples", "status", slice(None))
+    step = BOUNDS_WINDOW * int(store.group_attrs("samples")["chunk_size"])
+    parts: list[list] = []
+    for start in range(0, len(status), step):
+        lazy = lazy_sensitivities(config, store, slice(start, start + step))
+        parts.append(executor.compute(*[b for S in lazy for b in sampled_bounds(S, "sample", check=False)]))
+    n_failed = int(np.sum(status != 0))
+    bounds = {sym: combine_bounds((p[2 * k], p[2 * k + 1]) for p in parts) for k, (sym, _, _) in enumerate(SYSTEMS)}
+    return bounds, n_failed
 
 
 def stack_bounds(bounds: dict[str, tuple[np.ndarray, np.ndarray]]) -> tuple[np.ndarray, np.ndarray]:
@@ -189,14 +206,11 @@ def _run_analysis(config: RunConfig, store: Store, executor, log) -> RunRecord:
         return record
 
     start = time.perf_counter()
-    S_x, S_y, S_u, n_failed = lazy_sensitivities(config, store)
+    bounds, n_failed = sampled_sensitivity_bounds(config, store, executor)
     record.failed_samples = n_failed
     if n_failed:
         warnings.warn(f"{n_failed} sample(s) of P_b failed to integrate and are excluded from the bounds "
                       "(see samples/status)", RuntimeWarning, stacklevel=2)
-    lazy = [b for S in (S_x, S_y, S_u) for b in sampled_bounds(S, "sample")]
-    values = executor.compute(*lazy)
-    bounds = {sym: (np.asarray(values[2 * k]), np.asarray(values[2 * k + 1])) for k, (sym, _, _) in enumerate(SYSTEMS)}
     record.phase("sampled bounds", start)
 
     start = time.perf_counter()

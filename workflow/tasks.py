@@ -51,7 +51,7 @@ def run_chunk(store_path: str, config_json: str, group: str, chunk: int, threads
     """Integrate one chunk of ``group`` ("samples": with sensitivities; "validation"/"corners": without)
     and write it, data first, completion record last."""
     limit_threads(threads)
-    start = time.perf_counter()
+    started, start = time.time(), time.perf_counter()
     config = load_config(config_json)
     store = Store.open_or_create(store_path, config.data, config.hash, version="")
     region = store.chunk_slice(group, chunk)
@@ -64,7 +64,7 @@ def run_chunk(store_path: str, config_json: str, group: str, chunk: int, threads
         data["y"], data["u"] = outputs_and_inputs(config, sol.x, p)
     store.write_chunk(group, chunk, data)
     return {"group": group, "chunk": chunk, "samples": len(p), "failed": int(np.sum(sol.status != 0)),
-            "steps": sol.n_steps, "rhs": sol.n_rhs, "seconds": time.perf_counter() - start}
+            "steps": sol.n_steps, "rhs": sol.n_rhs, "started": started, "seconds": time.perf_counter() - start}
 
 
 def simulate_vertices(config_json: str, vertices: np.ndarray, threads: int | None = 1) -> np.ndarray:

@@ -60,3 +60,19 @@ def test_widen_bounds():
     wl, wu = widen_bounds(lo, up, new)
     np.testing.assert_array_equal(wl, [[-1.0, 0.0], [0.0, 0.0]])
     np.testing.assert_array_equal(wu, [[1.0, 1.0], [1.0, 2.0]])
+
+
+def test_bounds_combined_part_by_part_equal_the_whole():
+    from sts_core.bounds import combine_bounds
+
+    rng = np.random.default_rng(8)
+    S = rng.normal(size=(30, 5, 3, 2))
+    S[:10, 0, 0, 0] = np.nan  # no finite sample in the first part at this entry: the others decide
+    parts = [sampled_bounds(S[k:k + 10], 0, check=False) for k in range(0, 30, 10)]
+    lower, upper = combine_bounds(parts)
+    whole = sampled_bounds(S, 0)
+    np.testing.assert_array_equal(lower, whole[0])
+    np.testing.assert_array_equal(upper, whole[1])
+    S[:, 1, 2, 1] = np.nan  # no finite sample anywhere: refused, as sampled_bounds refuses it
+    with pytest.raises(ValueError, match="no finite sample"):
+        combine_bounds(sampled_bounds(S[k:k + 10], 0, check=False) for k in range(0, 30, 10))
