@@ -9,7 +9,7 @@ from __future__ import annotations
 from sts_core import INPUT_NAMES, INPUT_UNITS, OUTPUT_NAMES, OUTPUT_UNITS, PARAM_NAMES, PARAM_UNITS, STATE_NAMES, STATE_UNITS
 from sts_core.parameters import PARAM_LONG_NAMES
 
-SCHEMA_VERSION = 1
+SCHEMA_VERSION = 2  # 2: completion records hold chunk file sizes (chunk_nbytes)
 
 GROUPS = ("reference", "samples", "validation", "corners", "bounds", "falsified")
 

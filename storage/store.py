@@ -95,6 +95,10 @@ class Store:
                 raise StoreError(f"{path}: exists and is not an sts-reach store ({exc})") from None
             if "config" not in attrs:
                 raise StoreError(f"{path}: exists and is not an sts-reach store (no configuration in its attributes)")
+            if attrs.get("schema_version") != SCHEMA_VERSION:
+                raise StoreError(f"{path}: written with store schema version {attrs.get('schema_version')}, and this "
+                                 f"sts-reach reads and writes version {SCHEMA_VERSION}; it is left untouched. "
+                                 "Use another --store path.")
             if attrs.get("config_hash") != config_hash:
                 diff = config_differences(json.loads(attrs["config"]), config)
                 raise StoreMismatch(

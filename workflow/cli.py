@@ -68,11 +68,13 @@ def _serial():
 
 
 def cmd_status(args) -> int:
+    from storage.store import StoreError
+
     from .status import store_status
 
     try:
         status = store_status(args.store, verify=args.verify)
-    except FileNotFoundError as exc:
+    except (FileNotFoundError, StoreError) as exc:
         print(f"sts-reach: {exc}", file=sys.stderr)
         return 2
     print(json.dumps(status, indent=2))

@@ -8,7 +8,8 @@ from pathlib import Path
 import numpy as np
 import zarr
 
-from storage.store import Store
+from storage.schema import SCHEMA_VERSION
+from storage.store import Store, StoreError
 
 
 def store_status(path: str | Path, verify: bool = False) -> dict:
@@ -17,6 +18,8 @@ def store_status(path: str | Path, verify: bool = False) -> dict:
     if not (path / "zarr.json").exists():
         raise FileNotFoundError(f"{path}: no sts-reach store here")
     attrs = dict(zarr.open_group(path, mode="r").attrs)
+    if attrs.get("schema_version") != SCHEMA_VERSION:
+        raise StoreError(f"{path}: store schema version {attrs.get('schema_version')}, this sts-reach reads {SCHEMA_VERSION}")
     store = Store(path, json.loads(attrs["config"]), attrs["config_hash"])
     out = {"store": str(path), "config_hash": attrs["config_hash"], "version": attrs.get("sts_reach_version"),
            "groups": {}}

@@ -97,3 +97,12 @@ def test_size_check_finds_deleted_and_truncated_files_and_verify_finds_corruptio
     store.invalidate_chunks("validation", [1])
     assert store.missing_chunks("validation") == [1]
     assert store.open("validation")["chunk_nbytes"].values[1].tolist() == [-1] * 4
+
+
+def test_a_store_of_another_schema_version_is_refused_untouched(tmp_path):
+    store = _store(tmp_path)
+    root = zarr.open_group(store.path, mode="r+")
+    root.attrs["schema_version"] = 1
+    with pytest.raises(StoreError, match="schema version 1.*left untouched"):
+        _store(tmp_path)
+    assert zarr.open_group(store.path, mode="r").attrs["schema_version"] == 1

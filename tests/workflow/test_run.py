@@ -114,6 +114,17 @@ def test_a_store_of_another_configuration_is_refused(tmp_path, small_config):
     assert "another configuration" in proc.stderr and "sampling.samples: stored 24, requested 32" in proc.stderr
     assert sorted(p.relative_to(store) for p in store.rglob("*")) == before
 
+    # a store of another schema version: refused by `run` and by `status`, left as it is
+    import zarr
+
+    zarr.open_group(store, mode="r+").attrs["schema_version"] = 1
+    before = sorted(p.relative_to(store) for p in store.rglob("*"))
+    proc = sts_reach("run", "--config", str(small_config), "--store", str(store), "--serial", "--no-report", check=False)
+    assert proc.returncode == 3 and "schema version 1" in proc.stderr
+    proc = sts_reach("status", "--store", str(store), check=False)
+    assert proc.returncode == 2 and "schema version 1" in proc.stderr
+    assert sorted(p.relative_to(store) for p in store.rglob("*")) == before
+
 
 def test_bad_configuration_is_refused_naming_the_key(tmp_path):
     bad = tmp_path / "bad.toml"
