@@ -9,25 +9,22 @@ import time
 
 import numpy as np
 
-from sts_core import integrate, latin_hypercube, output_sensitivity
+from sts_core import integrate, latin_hypercube
 from sts_core.bounds import sampled_bounds
-from sts_core.closed_loop import NumpyClosedLoop, input_sensitivity
+from sts_core.closed_loop import NumpyClosedLoop
 from sts_core.overapprox import over_approximate
 
 from .config import RunConfig
-from .tasks import outputs_and_inputs
-
-SYMBOLS = (("x", slice(0, 6)), ("y", slice(6, 10)), ("u", slice(10, 14)))
-
+from .pipeline import SYSTEMS
+from .tasks import outputs_and_inputs, stack_sensitivities
 
 def over_approximation(config: RunConfig, system, P: np.ndarray, rtol: float, atol: float) -> dict[str, np.ndarray]:
     """Sampled S bounds (eq:SamplingApproach) and Proposition 1 for [x; y; u], every integration through
     ``system`` at (rtol, atol): {"S_lower", "S_upper", "lower", "upper"}, (T, 14[, 12])."""
     pr = config.problem
     t = pr.t_eval
-    K_lqr = pr.closed_loop.schedule(t)[2]
     sol = integrate(system, P, t, rtol=rtol, atol=atol)
-    S = np.concatenate([sol.S_x, output_sensitivity(sol.x, sol.S_x, P[:, None, :]), input_sensitivity(K_lqr, sol.S_x)], axis=2)
+    S = stack_sensitivities(config, sol.x, sol.S_x, P)
     S_lower, S_upper = (np.asarray(b) for b in sampled_bounds(S, 0))
 
     def evaluate(vertices: np.ndarray) -> np.ndarray:
@@ -60,7 +57,7 @@ def accuracy_check(config: RunConfig, n_samples: int = 16, rtol: float = 1e-12, 
                  "width_floor": f"entries with width > {floor:g} x the component's largest width",
                  "max_difference_over_width": {}, "target": 1e-6}
     worst = 0.0
-    for sym, sl in SYMBOLS:
+    for sym, _, sl in SYSTEMS:
         row = {side: float(np.max(_relative(fast[side][:, sl], ref[side][:, sl], ref["lower"][:, sl],
                                             ref["upper"][:, sl], floor))) for side in ("lower", "upper")}
         worst = max(worst, row["lower"], row["upper"])

@@ -16,8 +16,12 @@ from scipy.integrate import solve_ivp
 from .config import RunConfig
 
 
+def _own_peak_rss_mib() -> float:
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+
+
 def _peak_rss_mib() -> dict[str, float]:
-    own = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+    own = _own_peak_rss_mib()
     children = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss / 1024
     return {"this_process": round(own, 1), "largest_child": round(children, 1)}
 
@@ -57,16 +61,8 @@ def profile_chunk(config: RunConfig, top: int = 12) -> list[dict]:
     import cProfile
     import pstats
 
-    from sts_core import integrate, latin_hypercube
-
-    from .tasks import limit_threads
-
-    pr = config.problem
-    P = latin_hypercube(pr.box, config["sampling"]["chunk_size"], 5)
-    limit_threads(1)
     prof = cProfile.Profile()
-    prof.runcall(integrate, pr.closed_loop, P, pr.t_eval, rtol=pr.rtol, atol=pr.atol)
-    limit_threads(None)
+    prof.runcall(_one_chunk(config, config["sampling"]["chunk_size"]))
     stats = pstats.Stats(prof).stats
     rows = sorted(stats.items(), key=lambda kv: -kv[1][2])[:top]
     return [{"function": f"{Path(f).name}:{line}({name})", "calls": int(nc), "own_s": round(tt, 4), "cumulative_s": round(ct, 4)}
@@ -99,10 +95,6 @@ class _RSSPoller:
         self._thread.join()
 
 
-def _worker_peak_rss() -> float:
-    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
-
-
 def task_statistics(summaries: list[dict]) -> dict[str, dict]:
     """Per sample group: tasks, median task seconds and milliseconds per sample (the per-chunk cost
     that makes the whole cost linear in the sample count, or not), also over the first and the last
@@ -127,16 +119,27 @@ def machine_check(config: RunConfig, repeats: int = 3) -> float:
     """Median seconds of one fixed workload (a 50-sample chunk with sensitivities, one thread), timed
     at the start and at the end of the benchmark: on a shared machine, the two differ when the
     machine's speed changed in between."""
+    _, t = _timed(_one_chunk(config, 50), repeats)
+    return t["wall_s"]
+
+
+def _one_chunk(config: RunConfig, n: int):
+    """A callable integrating one chunk of ``n`` fixed samples with sensitivities on one thread."""
     from sts_core import integrate, latin_hypercube
 
     from .tasks import limit_threads
 
     pr = config.problem
-    P = latin_hypercube(pr.box, 50, 5)
-    limit_threads(1)
-    _, t = _timed(lambda: integrate(pr.closed_loop, P, pr.t_eval, rtol=pr.rtol, atol=pr.atol), repeats)
-    limit_threads(None)
-    return t["wall_s"]
+    P = latin_hypercube(pr.box, n, 5)
+
+    def run():
+        limit_threads(1)
+        try:
+            return integrate(pr.closed_loop, P, pr.t_eval, rtol=pr.rtol, atol=pr.atol)
+        finally:
+            limit_threads(None)
+
+    return run
 
 
 def run_bench(samples: int = 500, workers: int | None = None, baseline_samples: int = 2,
@@ -199,7 +202,7 @@ def run_bench(samples: int = 500, workers: int | None = None, baseline_samples: 
             report_from_store(Path(tmp) / "bench.zarr", Path(tmp) / "report")
             report = time.perf_counter() - start
             size = sum(f.stat().st_size for f in (Path(tmp) / "bench.zarr").rglob("*") if f.is_file())
-            worker_rss = sorted(round(v, 1) for v in client.run(_worker_peak_rss).values())
+            worker_rss = sorted(round(v, 1) for v in client.run(_own_peak_rss_mib).values())
         out["pipeline"] = {"workers": n_workers, "phases_s": record.timings, "report_s": round(report, 3),
                            "tasks": task_statistics(record.task_summaries),
                            "total_s": round(analysis + report, 3), "store_MiB": round(size / 2**20, 1),

@@ -224,19 +224,24 @@ def _gather(groups: Mapping[str, xr.Dataset]) -> _Data:
     return _Data(t, nominal, lower, upper, f_lower, f_upper, values, n_validation, n_failed)
 
 
-def _drawn_subset(V: np.ndarray, lo: np.ndarray | None, up: np.ndarray | None, max_drawn: int) -> np.ndarray:
-    """Indices of the trajectories drawn: every one leaving the bounds first, then evenly spaced others."""
-    n = V.shape[0]
-    if n <= max_drawn:
+def drawn_indices(n: int, outside: np.ndarray, limit: int) -> np.ndarray:
+    """At most ``limit`` of ``n`` trajectory indices: those in ``outside`` (leaving the bounds) first,
+    then evenly spaced others."""
+    if n <= limit:
         return np.arange(n)
-    first = np.array([], dtype=int)
-    if lo is not None and up is not None:
-        out = np.any((V < lo) | (V > up), axis=(1, 2))
-        first = np.flatnonzero(out)[:max_drawn]
+    first = np.asarray(outside, dtype=int)[:limit]
     rest = np.setdiff1d(np.arange(n), first)
-    k = max_drawn - len(first)
+    k = limit - len(first)
     pick = rest[np.linspace(0, len(rest) - 1, k).round().astype(int)] if k > 0 else np.array([], dtype=int)
     return np.sort(np.concatenate([first, pick]))
+
+
+def _drawn_subset(V: np.ndarray, lo: np.ndarray | None, up: np.ndarray | None, max_drawn: int) -> np.ndarray:
+    """Indices of the trajectories drawn: every one leaving the bounds first, then evenly spaced others."""
+    outside = np.array([], dtype=int)
+    if lo is not None and up is not None and V.shape[0] > max_drawn:
+        outside = np.flatnonzero(np.any((V < lo) | (V > up), axis=(1, 2)))
+    return drawn_indices(V.shape[0], outside, max_drawn)
 
 
 # ----------------------------------------------------------------------------------------------

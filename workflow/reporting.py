@@ -12,7 +12,7 @@ import zarr
 from sts_core.claims import headline_claims
 from sts_core.validation import ContainmentAccumulator
 
-from .report import write_report
+from .report import drawn_indices, write_report
 
 SYSTEM_DIMS = {"x": "state", "y": "output", "u": "input"}
 
@@ -50,17 +50,6 @@ def containment_of(values: xr.Dataset, bounds: xr.Dataset | dict[str, xr.Dataset
     return out if many else out[""]
 
 
-def figure_subset(n: int, outside: np.ndarray, limit: int) -> np.ndarray:
-    """At most ``limit`` sample indices for the figures: those leaving the bounds first, then evenly spaced."""
-    if n <= limit:
-        return np.arange(n)
-    first = outside[:limit]
-    rest = np.setdiff1d(np.arange(n), first)
-    k = limit - len(first)
-    pick = rest[np.linspace(0, len(rest) - 1, k).round().astype(int)] if k > 0 else np.array([], dtype=int)
-    return np.sort(np.concatenate([first, pick]))
-
-
 def report_from_store(store_path: str | Path, out_dir: Path, max_figure_samples: int = 2000) -> list[Path]:
     """The report of a finished store. Containment reads the validation and corner groups chunk by
     chunk; the figures load at most ``max_figure_samples`` validation trajectories (every one leaving
@@ -85,10 +74,9 @@ def report_from_store(store_path: str | Path, out_dir: Path, max_figure_samples:
             c["falsified"].pop("outside_samples")
             extra_val = c["falsified"]
         n = lazy["validation"].sizes["sample"]
-        keep = figure_subset(n, outside, max_figure_samples)
+        keep = drawn_indices(n, outside, max_figure_samples)
         groups["validation"] = lazy["validation"].isel(sample=keep).load()
-        status = np.asarray(zarr.open_array(path / "validation" / "status", mode="r")[:])
-        validation_counts = (n, int(np.sum(status != 0)))
+        validation_counts = (n, int((lazy["validation"]["status"] != 0).sum()))
     else:
         validation_counts = None
     if "corners" in lazy:

@@ -83,16 +83,20 @@ def stacked_sensitivities(config_json: str, P: np.ndarray) -> np.ndarray:
 
     NaN rows for a failed integration (falsification records them and goes on).
     """
-    from sts_core import output_sensitivity
-
     config = load_config(config_json)
-    cl = config.problem.closed_loop
     sol = simulate(config, P, sensitivities=True)
-    S_y = output_sensitivity(sol.x, sol.S_x, P[:, None, :])
-    S_u = cl.input_sensitivity(cl.schedule(config.problem.t_eval), sol.S_x)
-    S = np.concatenate([sol.S_x, S_y, S_u], axis=2)
+    S = stack_sensitivities(config, sol.x, sol.S_x, P)
     S[sol.status != 0] = np.nan
     return S
+
+
+def stack_sensitivities(config: RunConfig, x: np.ndarray, S_x: np.ndarray, P: np.ndarray) -> np.ndarray:
+    """[S^x; S^y (`eq:sensitivity y`); S^u (`eq:sensitivity u reduced`)] along the output axis, (k, T, 14, 12)."""
+    from sts_core import output_sensitivity
+
+    cl = config.problem.closed_loop
+    S_u = cl.input_sensitivity(cl.schedule(config.problem.t_eval), S_x)
+    return np.concatenate([S_x, output_sensitivity(x, S_x, P[:, None, :]), S_u], axis=2)
 
 
 def falsification_start(config_json: str, start: np.ndarray, S_lower: np.ndarray, S_upper: np.ndarray,
