@@ -10,6 +10,8 @@ written as loops: numba's ``@`` calls BLAS, whose per-call cost dominates at the
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 from numba import carray, cfunc, njit, prange
 
@@ -18,6 +20,18 @@ from ...sensitivity import PARALLEL_MIN_BATCH, STAGE_RHS
 
 _mass_and_forcing = njit(cache=True)(_generated.mass_and_forcing)
 _residual_jacobians = njit(cache=True)(_generated.residual_jacobians)
+
+
+@njit(cache=True)
+def trig(x):
+    """The sines and cosines of codegen.TRIG: θ1, θ2, θ3 from six library calls, and θ1+θ2, θ2+θ3,
+    θ1+θ2+θ3 by the angle-sum identities (a few roundings, against six more calls)."""
+    s1, c1 = math.sin(x[0]), math.cos(x[0])
+    s2, c2 = math.sin(x[1]), math.cos(x[1])
+    s3, c3 = math.sin(x[2]), math.cos(x[2])
+    s12, c12 = s1 * c2 + c1 * s2, c1 * c2 - s1 * s2
+    return (s1, c1, s2, c2, s3, c3, s12, c12, s2 * c3 + c2 * s3, c2 * c3 - s2 * s3, s12 * c3 + c12 * s3,
+            c12 * c3 - s12 * s3)
 
 
 @njit(cache=True)
@@ -33,14 +47,15 @@ def _inv3(M, out):
 
 
 @njit(cache=True)
-def _accelerations(x, p, x_hat, u_hat, K, M, Minv, A, b, u, a):
-    """u = û − K_LQR(x − x̂); a = θ̈ = M⁻¹(A_τu − F). Fills M, Minv, A, b, u, a."""
+def _accelerations(x, p, x_hat, u_hat, K, tr, M, Minv, A, b, u, a):
+    """u = û − K_LQR(x − x̂); a = θ̈ = M⁻¹(A_τu − F), tr = :func:`trig` (x). Fills M, Minv, A, b, u, a."""
     for r in range(4):
         acc = u_hat[r]
         for c in range(6):
             acc -= K[r, c] * (x[c] - x_hat[c])
         u[r] = acc
-    _mass_and_forcing(x[0], x[1], x[2], x[3], x[4], x[5], p[0], p[1], p[2], p[3], p[4], p[5], p[6], p[7],
+    _mass_and_forcing(tr[0], tr[1], tr[2], tr[3], tr[4], tr[5], tr[6], tr[7], tr[8], tr[9], tr[10], tr[11],
+                      x[3], x[4], x[5], p[0], p[1], p[2], p[3], p[4], p[5], p[6], p[7],
                       p[8], p[9], p[10], p[11], u[0], u[1], u[2], u[3], M, A, b)
     _inv3(M, Minv)
     for r in range(3):
@@ -54,7 +69,7 @@ def _rhs_block(lo, hi, X, P, x_hat, u_hat, K, out):
     M, Minv, A = np.empty((3, 3)), np.empty((3, 3)), np.zeros((3, 4))  # A has structural zeros
     b, u, a = np.empty(3), np.empty(4), np.empty(3)
     for i in range(lo, hi):
-        _accelerations(X[i], P[i], x_hat, u_hat, K, M, Minv, A, b, u, a)
+        _accelerations(X[i], P[i], x_hat, u_hat, K, trig(X[i]), M, Minv, A, b, u, a)
         for r in range(3):
             out[i, r] = X[i, 3 + r]
             out[i, 3 + r] = a[r]
@@ -69,8 +84,10 @@ def _sensitivity_block(lo, hi, Y, P, x_hat, u_hat, K, out):
     G, jx = np.empty((3, 6)), np.empty((3, 6))
     for i in range(lo, hi):
         x, p = Y[i, 0:6], P[i]
-        _accelerations(x, p, x_hat, u_hat, K, M, Minv, A, b, u, a)
-        _residual_jacobians(x[0], x[1], x[2], x[3], x[4], x[5], p[0], p[1], p[2], p[3], p[4], p[5], p[6], p[7],
+        tr = trig(x)
+        _accelerations(x, p, x_hat, u_hat, K, tr, M, Minv, A, b, u, a)
+        _residual_jacobians(tr[0], tr[1], tr[2], tr[3], tr[4], tr[5], tr[6], tr[7], tr[8], tr[9], tr[10], tr[11],
+                            x[3], x[4], x[5], p[0], p[1], p[2], p[3], p[4], p[5], p[6], p[7],
                             p[8], p[9], p[10], p[11], u[0], u[1], u[2], u[3], a[0], a[1], a[2], drdx, drdp)
         for r in range(3):  # G = ∂r/∂x − A_τ K_LQR
             for c in range(6):
