@@ -6,7 +6,6 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.stats import qmc
 
 
 def _as_vector(values, name: str, names: tuple[str, ...]) -> np.ndarray:
@@ -84,5 +83,7 @@ def latin_hypercube(box: ParameterBox, n: int, seed: int) -> np.ndarray:
     """``n`` parameter vectors from a seeded Latin hypercube in the box (scipy.stats.qmc), shape (n, n_p)."""
     if int(n) != n or n < 1:
         raise ValueError(f"n: number of samples must be a positive integer, got {n}")
+    from scipy.stats import qmc  # here: scipy.stats costs 0.6 s to import, and workers never sample
+
     sampler = qmc.LatinHypercube(d=box.n, rng=np.random.default_rng(seed))
     return qmc.scale(sampler.random(int(n)), box.lower, box.upper)

@@ -31,7 +31,6 @@ from dataclasses import dataclass, field
 from typing import Callable, Sequence
 
 import numpy as np
-from scipy.stats import beta as beta_distribution
 
 from .bounds import combine_bounds, widen_bounds
 from .falsification import LocalSearchResult
@@ -51,6 +50,8 @@ def holdout_bound(k: int, M: int, beta: float) -> float:
         raise ValueError(f"beta: need a confidence parameter in (0, 1), got {beta}")
     if k == M:
         return 1.0
+    from scipy.stats import beta as beta_distribution  # here: scipy.stats costs 0.6 s to import in every worker
+
     return float(beta_distribution.ppf(1.0 - beta, k + 1, M - k))
 
 

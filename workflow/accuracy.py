@@ -3,7 +3,8 @@ step, the configured tolerances, the description's stacking, :func:`sts_core.ove
 against an independent path on the same parameter samples, which shares none of that code:
 
 - the trajectories and sensitivities from SciPy's ``solve_ivp`` (its own DOP853, rtol 1e-12) on the
-  lambdified sympy model (NumPy, not the generated numba kernels), all samples as one ODE;
+  model's NumPy closed forms (:mod:`sts_core.systems.sts.closed_forms`, not the numba kernels), all
+  samples as one ODE;
 - S^y and S^u by complex-step differentiation of ζ and of the feedback law along S^x (exact to
   round-off; no Jacobian of ζ or of K is used);
 - the sampled bounds as plain minima and maxima, and Proposition 1 written out directly from
@@ -24,7 +25,7 @@ from sts_core.bounds import sampled_bounds
 from sts_core.overapprox import over_approximate
 from sts_core.systems.sts.closed_loop import STSClosedLoop
 from sts_core.systems.sts.dynamics import _columns
-from sts_core.systems.sts.model import compiled_com_values
+from sts_core.systems.sts.closed_forms import compiled_com_values
 
 from .config import RunConfig
 from .pipeline import systems
@@ -75,13 +76,8 @@ def solve_ivp_trajectories(loop: STSClosedLoop, P: np.ndarray, t: np.ndarray, se
 
 
 def _zeta_complex(x: np.ndarray, p: np.ndarray) -> np.ndarray:
-    """ζ(x, p) of complex arguments, (..., 4), from the lambdified expressions directly."""
-    fn = compiled_com_values()
-    values = fn._fn(*_columns(x, p))
-    out = np.zeros(np.broadcast_shapes(x.shape[:-1], p.shape[:-1]) + (4,), dtype=complex)
-    for (_, idx), v in zip(fn._slots, values):
-        out[(Ellipsis,) + idx] = v
-    return out
+    """ζ(x, p) of complex arguments, (..., 4), from the NumPy closed form (no Jacobian of ζ)."""
+    return compiled_com_values()(*_columns(x, p))["zeta"]
 
 
 def complex_step_values(loop: STSClosedLoop, t: np.ndarray, x: np.ndarray, S: np.ndarray | None, P: np.ndarray

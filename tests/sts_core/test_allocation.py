@@ -13,7 +13,7 @@ from scipy.optimize import minimize
 from sts_core.systems.sts import paper_problem
 from sts_core.systems.sts.allocation import allocate
 from sts_core.systems.sts.dynamics import _columns, f
-from sts_core.systems.sts.model import compiled_dynamics_values
+from sts_core.systems.sts.closed_forms import compiled_dynamics_values
 
 K = 3  # F_y
 PAPER_WEIGHTS = np.array([1.0, 1.0, 10.0, 1.0])

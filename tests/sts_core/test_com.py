@@ -21,7 +21,7 @@ import pytest
 
 from sts_core import latin_hypercube
 from sts_core.systems.sts import output_sensitivity, paper_box, zeta, zeta_and_jacobians
-from sts_core.systems.sts.model import mass_moments
+from sts_core.systems.sts.variables import mass_moments
 
 N = 40
 

@@ -41,6 +41,24 @@ def test_riccati_solution_accuracy_and_terminal_layer(problem):
     assert 5e2 < size[0] < 1e3 and 1e5 < size[1] < 3e5  # |K| ~7e2 at 3.49 s, ~2e5 at tf
 
 
+def test_compiled_riccati_right_hand_side_is_eq_ric(problem):
+    """The compiled dP/dτ against eq:Ric written with NumPy on the reference's own A(t), B2(t), at random
+    symmetric P, on breakpoints of the reference table and at both ends."""
+    from sts_core.systems.sts.kernels import riccati_rhs
+
+    gain = problem.closed_loop.gain
+    ref, tf = gain.reference, gain.reference.tf
+    R_inv = np.linalg.inv(gain.R)
+    rng = np.random.default_rng(5)
+    for tau in np.concatenate([[0.0, tf], tf - ref.table.x[1:-1:7], rng.uniform(0, tf, 50)]):
+        P = rng.standard_normal((6, 6)) * 1e3
+        P = P + P.T
+        _, _, A, B2 = ref(tf - tau)
+        dP = P @ A + A.T @ P - P @ B2 @ R_inv @ B2.T @ P + gain.Q
+        got = riccati_rhs(tau, P.ravel(), tf, ref.table.x, ref.table.c, gain.Q, R_inv).reshape(6, 6)
+        np.testing.assert_allclose(got, 0.5 * (dP + dP.T), rtol=1e-12, atol=1e-12 * np.abs(dP).max())
+
+
 def test_stacked_dense_output_is_scipys(problem):
     """P(t) from the stacked DOP853 polynomials equals scipy's OdeSolution bit for bit, including on
     step boundaries (which take the earlier step, as scipy does) and in the terminal layer."""

@@ -244,3 +244,23 @@ def test_jacobians_match_finite_differences(points):
         for i in range(x.shape[0]):
             err = _rel(exact[i], approx[i])
             assert err < FD_RTOL, (name, i, err)
+
+
+@pytest.mark.parametrize("name", ["dynamics_values", "dynamics", "com_values", "com_map"])
+def test_printed_closed_forms_are_the_lambdified_model(name):
+    """The NumPy closed forms that run (printed into _generated.py) against sympy's own lambdify of the
+    same expressions, at 50 random points: every entry, structural zeros included."""
+    from sts_core.symbolic import structural_entries
+    from sts_core.systems.sts import closed_forms, codegen
+
+    args, outputs, _ = codegen.closed_forms()[name]
+    shapes, slots, flat = structural_entries(outputs)
+    lam = sp.lambdify(args, flat, modules="numpy")
+    columns = list(np.random.default_rng(7).uniform(0.2, 1.5, size=(len(args), 50)))
+    got = getattr(closed_forms, f"compiled_{name}")()(*columns)
+    assert {k: v.shape[1:] for k, v in got.items()} == shapes
+    want = {k: np.zeros((50,) + shape) for k, shape in shapes.items()}
+    for (out, idx), value in zip(slots, lam(*columns)):
+        want[out][(slice(None),) + idx] = value
+    for k in shapes:
+        np.testing.assert_allclose(got[k], want[k], rtol=1e-12, atol=1e-12, err_msg=k)

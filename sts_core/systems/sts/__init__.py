@@ -7,7 +7,7 @@ from .closed_loop import STSClosedLoop
 from .com import output_sensitivity, zeta, zeta_and_jacobians
 from .dynamics import f, f_and_jacobians
 from .lqr import LQRGain, check_weights, linearise
-from .model import INPUT_NAMES, INPUT_UNITS, OUTPUT_NAMES, OUTPUT_UNITS, STATE_NAMES, STATE_UNITS
+from .variables import INPUT_NAMES, INPUT_UNITS, OUTPUT_NAMES, OUTPUT_UNITS, STATE_NAMES, STATE_UNITS
 from .parameters import PARAM_NAMES, PARAM_UNITS, authors_data, paper_box
 from .planning import MotionPlan, cubic_blend
 from .problem import STSProblem, paper_problem

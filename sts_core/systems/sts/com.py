@@ -9,7 +9,7 @@ from __future__ import annotations
 import numpy as np
 
 from .dynamics import _columns
-from .model import compiled_com_map, compiled_com_values
+from .closed_forms import compiled_com_map, compiled_com_values
 
 
 def zeta(x: np.ndarray, p: np.ndarray) -> np.ndarray:

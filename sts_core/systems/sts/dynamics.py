@@ -7,7 +7,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from .model import compiled_dynamics, compiled_dynamics_values
+from .closed_forms import compiled_dynamics, compiled_dynamics_values
 
 
 def _columns(*arrays: np.ndarray) -> list[np.ndarray]:

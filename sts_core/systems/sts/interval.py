@@ -13,8 +13,8 @@ from ...guaranteed import Interval, IntervalFunction, iv_concat, iv_matmul, iv_s
 
 @lru_cache(maxsize=None)
 def interval_dynamics() -> tuple[IntervalFunction, IntervalFunction]:
-    """Interval twins of :func:`sts_core.systems.sts.model.compiled_dynamics_values` and
-    :func:`sts_core.systems.sts.model.compiled_dynamics`, built from the same sympy expressions: (M, A, b = A_τu − F)
+    """Interval twins of :func:`sts_core.systems.sts.closed_forms.compiled_dynamics_values` and
+    :func:`sts_core.systems.sts.closed_forms.compiled_dynamics`, built from the same sympy expressions: (M, A, b = A_τu − F)
     and the Jacobians of r = A_τu − F − M a in x and p."""
     from .model import force_vector, input_matrix, mass_matrix, symbols
 

@@ -3,7 +3,7 @@
 Same equations as :mod:`sts_core.systems.sts.dynamics` and :mod:`sts_core.systems.sts.closed_loop` (the NumPy versions, which
 the tests compare these against), fused per sample so that nothing but the batch loop is left:
 f_cl of `eq:Nonlinear` and the sensitivity right-hand side of `eq:sensitivity system`,
-Ṡ = (∂f/∂x − ∂f/∂u K_LQR) S + ∂f/∂p, with ∂θ̈/∂q = M⁻¹ ∂r/∂q (see :func:`sts_core.systems.sts.model.compiled_dynamics`).
+Ṡ = (∂f/∂x − ∂f/∂u K_LQR) S + ∂f/∂p, with ∂θ̈/∂q = M⁻¹ ∂r/∂q (see :func:`sts_core.systems.sts.closed_forms.compiled_dynamics`).
 The model terms come from ``_generated.py`` (printed from :mod:`sts_core.systems.sts.model`). Small products are
 written as loops: numba's ``@`` calls BLAS, whose per-call cost dominates at these sizes.
 """
@@ -193,6 +193,55 @@ def _reference_rows(ts, x, c, out):
                 if kp < order:
                     z *= s
             out[k, dest] = res
+
+
+@njit(cache=True)
+def riccati_rhs(tau, y, tf, x, c, Q, R_inv):
+    """dP/dτ = PA + AᵀP − P B2 R⁻¹ B2ᵀ P + Q at t = tf − τ (`eq:Ric` in reversed time), symmetrised;
+    P = y (36,) row-major, A and B2 from the PPoly of [x̂, û, A, B2] (scipy's evaluation order)."""
+    t = tf - tau
+    m, order = c.shape[1], c.shape[0] - 1
+    i = min(max(np.searchsorted(x, t, side="right") - 1, 0), m - 1)
+    s = t - x[i]
+    AB = np.empty(60)  # A (6×6) then B2 (6×4), row-major: columns 10:70 of the table
+    for j in range(60):
+        res, z = 0.0, 1.0
+        for kp in range(order + 1):
+            res = res + c[order - kp, i, 10 + j] * z
+            if kp < order:
+                z *= s
+        AB[j] = res
+    P = y.reshape(6, 6)
+    A = AB[:36].reshape(6, 6)
+    B2 = AB[36:].reshape(6, 4)
+    PB = np.zeros((6, 4))
+    for r in range(6):
+        for k in range(4):
+            acc = 0.0
+            for q in range(6):
+                acc += P[r, q] * B2[q, k]
+            PB[r, k] = acc
+    PBR = np.zeros((6, 4))
+    for r in range(6):
+        for k in range(4):
+            acc = 0.0
+            for q in range(4):
+                acc += PB[r, q] * R_inv[q, k]
+            PBR[r, k] = acc
+    dP = np.empty((6, 6))
+    for r in range(6):
+        for k in range(6):
+            acc = Q[r, k]
+            for q in range(6):
+                acc += P[r, q] * A[q, k] + A[q, r] * P[q, k]
+            for q in range(4):
+                acc -= PBR[r, q] * PB[k, q]
+            dP[r, k] = acc
+    out = np.empty(36)
+    for r in range(6):
+        for k in range(6):
+            out[6 * r + k] = 0.5 * (dP[r, k] + dP[k, r])
+    return out
 
 
 @njit(cache=True)

@@ -8,6 +8,7 @@ import numpy as np
 from scipy.integrate import solve_ivp
 
 from .dynamics import f_and_jacobians
+from .kernels import riccati_rhs
 from .reference import Reference, TabulatedReference
 
 
@@ -92,13 +93,10 @@ class LQRGain:
         object.__setattr__(self, "S", S)
         R_inv = np.linalg.inv(R)
         tf = self.reference.tf
+        table = self.reference.table
 
-        def rhs(tau, y):  # τ = tf − t, so dP/dτ = −Ṗ
-            P = y.reshape(6, 6)
-            _, _, A, B2 = self.reference(tf - tau)
-            PB = P @ B2
-            dP = P @ A + A.T @ P - PB @ R_inv @ PB.T + Q
-            return (0.5 * (dP + dP.T)).ravel()
+        def rhs(tau, y):  # τ = tf − t, so dP/dτ = −Ṗ; compiled: the NumPy form cost 0.35 s per process
+            return riccati_rhs(tau, y, tf, table.x, table.c, Q, R_inv)
 
         with np.errstate(over="ignore", invalid="ignore"):  # a diverging solve fails below, naming eq:Ric
             sol = solve_ivp(rhs, (0.0, tf), S.ravel(), method="DOP853", rtol=self.rtol, atol=self.atol,

@@ -2,30 +2,18 @@
 
 The closed forms of M(θ,p), F(θ,θ̇,p), A_τ(θ,p) and the CoM map ζ(x,p) are typed here as sympy
 expressions, exactly as printed in the paper. Every numeric function of the package (dynamics, its
-exact Jacobians, ζ and its Jacobians) is generated from these expressions by symbolic
-differentiation and common-subexpression elimination (``sympy.lambdify``), so each formula exists
-in one place. The generated functions act elementwise on NumPy arrays: a batch is a leading axis.
+exact Jacobians, ζ and its Jacobians; the numba kernels) is printed from these expressions by
+symbolic differentiation and common-subexpression elimination (:mod:`.codegen`,
+:mod:`.closed_forms`), so each formula exists in one place. Nothing imports this module at run time.
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass
-from functools import lru_cache
-from typing import Callable
 
-import numpy as np
 import sympy as sp
 
-from ...symbolic import structural_entries
-
-GRAVITY = 9.81  # m/s², as in the paper
-
-STATE_NAMES = ("theta1", "theta2", "theta3", "dtheta1", "dtheta2", "dtheta3")
-STATE_UNITS = ("rad",) * 3 + ("rad/s",) * 3
-INPUT_NAMES = ("tau_h", "tau_s", "F_x", "F_y")
-INPUT_UNITS = ("N m", "N m", "N", "N")
-OUTPUT_NAMES = ("xCoM", "yCoM", "dxCoM", "dyCoM")
-OUTPUT_UNITS = ("m", "m", "m/s", "m/s")
+from .variables import GRAVITY, mass_moments
 
 
 @dataclass(frozen=True)
@@ -45,15 +33,6 @@ def symbols() -> Symbols:
         u=sp.symbols("tau_h tau_s F_x F_y", real=True),
         ddtheta=sp.symbols("ddtheta1:4", real=True),
     )
-
-
-def mass_moments(p):
-    """k0 = 1/(m1+m2+m3), k1 = lc1 m1 + l1 (m2+m3), k2 = lc2 m2 + l2 m3, k3 = lc3 m3 (paper, before `eq:EulerLagrange`).
-
-    Plain arithmetic, so it serves sympy symbols and NumPy arrays (columns of p) alike.
-    """
-    m1, m2, m3, _, _, _, l1, l2, _, lc1, lc2, lc3 = p
-    return (1 / (m1 + m2 + m3), lc1 * m1 + l1 * m2 + l1 * m3, lc2 * m2 + l2 * m3, lc3 * m3)
 
 
 def _trig(theta):
@@ -121,69 +100,3 @@ def com_map(theta, dtheta, p) -> sp.Matrix:
     dx_com = -w1 * y_com - w2 * k0 * (k2 * s["12"] + k3 * s["123"]) - w3 * k0 * k3 * s["123"]
     dy_com = w1 * x_com + w2 * k0 * (k2 * c["12"] + k3 * c["123"]) + w3 * k0 * k3 * c["123"]
     return sp.Matrix([x_com, y_com, dx_com, dy_com])
-
-
-class CompiledFunction:
-    """Sympy matrices of expressions → one NumPy function of batched arguments.
-
-    Structural zeros are skipped; every output has the batch shape of the inputs in front.
-    """
-
-    def __init__(self, args: list[sp.Symbol], outputs: dict[str, sp.Matrix]):
-        self.shapes, self._slots, flat = structural_entries(outputs)
-        self._fn: Callable = sp.lambdify(args, flat, modules="numpy", cse=True)
-
-    def __call__(self, *columns: np.ndarray) -> dict[str, np.ndarray]:
-        batch = np.broadcast_shapes(*(np.shape(c) for c in columns))
-        values = self._fn(*columns)
-        out = {name: np.zeros(batch + shape) for name, shape in self.shapes.items()}
-        for (name, idx), val in zip(self._slots, values):
-            out[name][(Ellipsis,) + idx] = val
-        return out
-
-
-@lru_cache(maxsize=None)
-def compiled_dynamics() -> CompiledFunction:
-    """M, b = A_τu − F, A_τ and the Jacobians of r(θ,θ̇,p,u,a) = A_τ u − F − M a in x and p.
-
-    With a = θ̈ = M⁻¹(A_τu − F), the implicit-function theorem gives ∂θ̈/∂q = M⁻¹ ∂r/∂q for
-    q = x, p, and ∂θ̈/∂u = M⁻¹A_τ: exact Jacobians of f in `eq:EulerLagrange` without
-    differentiating a matrix inverse.
-    """
-    s = symbols()
-    M = mass_matrix(s.theta, s.p)
-    A = input_matrix(s.theta, s.p)
-    F = force_vector(s.theta, s.dtheta, s.p)
-    u = sp.Matrix(s.u)
-    b = A * u - F
-    r = b - M * sp.Matrix(s.ddtheta)
-    x = sp.Matrix(s.theta + s.dtheta)
-    args = [*s.theta, *s.dtheta, *s.p, *s.u, *s.ddtheta]
-    return CompiledFunction(args, {"M": M, "b": b, "A": A, "dr_dx": r.jacobian(x), "dr_dp": r.jacobian(sp.Matrix(s.p))})
-
-
-@lru_cache(maxsize=None)
-def compiled_dynamics_values() -> CompiledFunction:
-    """M, A_τ and b = A_τu − F only (for simulations without sensitivities)."""
-    s = symbols()
-    M = mass_matrix(s.theta, s.p)
-    A = input_matrix(s.theta, s.p)
-    b = A * sp.Matrix(s.u) - force_vector(s.theta, s.dtheta, s.p)
-    return CompiledFunction([*s.theta, *s.dtheta, *s.p, *s.u], {"M": M, "A": A, "b": b})
-
-
-@lru_cache(maxsize=None)
-def compiled_com_map() -> CompiledFunction:
-    """ζ (`eq:zeta`) with its exact Jacobians ∂ζ/∂x (`eq:dzetadx`, 4×6) and ∂ζ/∂p (`eq:dzetadp`, 4×12)."""
-    s = symbols()
-    zeta = com_map(s.theta, s.dtheta, s.p)
-    x = sp.Matrix(s.theta + s.dtheta)
-    return CompiledFunction([*s.theta, *s.dtheta, *s.p],
-                            {"zeta": zeta, "dzeta_dx": zeta.jacobian(x), "dzeta_dp": zeta.jacobian(sp.Matrix(s.p))})
-
-
-@lru_cache(maxsize=None)
-def compiled_com_values() -> CompiledFunction:
-    """ζ (`eq:zeta`) only (the outputs of simulations without sensitivities)."""
-    s = symbols()
-    return CompiledFunction([*s.theta, *s.dtheta, *s.p], {"zeta": com_map(s.theta, s.dtheta, s.p)})

@@ -32,7 +32,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from .com import zeta_and_jacobians
-from .model import mass_moments
+from .variables import mass_moments
 
 _MIN_SIN_GAMMA = 1e-6
 

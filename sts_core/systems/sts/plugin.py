@@ -13,7 +13,7 @@ from .claims import headline_claims
 from .closed_loop import input_sensitivity
 from .com import output_sensitivity, zeta
 from ...description import Components, ProblemDescription
-from .model import INPUT_NAMES, INPUT_UNITS, OUTPUT_NAMES, OUTPUT_UNITS, STATE_NAMES, STATE_UNITS
+from .variables import INPUT_NAMES, INPUT_UNITS, OUTPUT_NAMES, OUTPUT_UNITS, STATE_NAMES, STATE_UNITS
 from .parameters import PARAM_LONG_NAMES, PARAM_NAMES, PARAM_UNITS
 from .problem import STSProblem
 

@@ -9,7 +9,7 @@ import numpy as np
 
 from .allocation import allocate
 from .dynamics import _columns
-from .model import compiled_dynamics_values
+from .closed_forms import compiled_dynamics_values
 from .planning import MotionPlan
 
 
