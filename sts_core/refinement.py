@@ -179,7 +179,8 @@ def refine(S_lower: np.ndarray, S_upper: np.ndarray, box_lower: np.ndarray, box_
            search: SearchFn | None = None, fallback_starts: Callable[[int, int], np.ndarray] | None = None,
            check_holdout: Callable[[np.ndarray, np.ndarray], Found] | None = None, max_rounds: int = 8,
            starts: int = 4, n_segment: int = 4, max_points: int = 2048, rtol: float = 0.0, atol: float = 0.0,
-           log: Callable[[str], None] | None = None) -> Refinement:
+           log: Callable[[str], None] | None = None,
+           together: Callable[[Sequence[Callable[[], object]]], list] | None = None) -> Refinement:
     """The loop of the module docstring, from sampled bounds S_lower/S_upper (T, n_out, n_p).
 
     ``evaluate(vertices)`` → values (m, T, n_out) (Proposition 1's vertex simulations);
@@ -189,9 +190,12 @@ def refine(S_lower: np.ndarray, S_upper: np.ndarray, box_lower: np.ndarray, box_
     P_evaluated/V_evaluated), starting from the worst witnesses, topped up by
     ``fallback_starts(round, k)``; ``check_holdout(lower, upper)`` → the holdout set's witnesses.
     ``rtol``/``atol``: the containment tolerance of :func:`sts_core.validation.tolerance`.
+    ``together(thunks)`` → their results in order: runs a round's searches and segment sensitivities,
+    which are independent, at once (e.g. on one cluster); by default one after the other.
     """
     t_start = time.perf_counter()
     say = log or (lambda _m: None)
+    together = together or (lambda thunks: [thunk() for thunk in thunks])
     lo, up = np.asarray(box_lower, dtype=float), np.asarray(box_upper, dtype=float)
     L, U = np.array(S_lower, dtype=float), np.array(S_upper, dtype=float)
     n_p = L.shape[2]
@@ -242,19 +246,24 @@ def refine(S_lower: np.ndarray, S_upper: np.ndarray, box_lower: np.ndarray, box_
             break
         # new evidence: the witnesses' segments, and searches from the worst witnesses
         P_seg = _segments(found, oa, n_segment, max_points, fed) if found else np.empty((0, n_p))
-        L_new, U_new = L, U
-        new_P, new_V = [], []
-        if len(P_seg):
-            S, V = sensitivities(P_seg)
-            L_new, U_new = widen_bounds(L_new, U_new, S)
-            new_P.append(P_seg)
-            new_V.append(np.asarray(V, dtype=float))
-        J_F_t, st, n_search = None, np.empty((0, n_p)), 0
+        st = np.empty((0, n_p))
         if search is not None:
             st = _worst_starts(found, starts) if found else np.empty((0, n_p))
             if len(st) < starts and fallback_starts is not None:
                 st = np.concatenate([st.reshape(-1, n_p), fallback_starts(len(rounds), starts - len(st))])
-            results = list(search(st, L, U)) if len(st) else []
+        # the searches (the longer tasks, first) and the segments' sensitivities are independent
+        results, segment = together([
+            (lambda: list(search(st, L, U))) if search is not None and len(st) else list,
+            (lambda: sensitivities(P_seg)) if len(P_seg) else tuple])
+        L_new, U_new = L, U
+        new_P, new_V = [], []
+        if len(P_seg):
+            S, V = segment
+            L_new, U_new = widen_bounds(L_new, U_new, S)
+            new_P.append(P_seg)
+            new_V.append(np.asarray(V, dtype=float))
+        J_F_t, n_search = None, 0
+        if search is not None:
             for res in results:
                 if np.isfinite(res.J_best):
                     L_new, U_new = combine_bounds([(L_new, U_new), (res.S_seen_lower, res.S_seen_upper)], check=False)

@@ -18,8 +18,10 @@ has collapsed) is frozen and recorded in ``status``; the others go on (diffrax's
 
 A system that gives its batch right-hand sides as C callbacks (``compiled_stages``, see
 :data:`STAGE_RHS`) has every stage of a step, the new state and the error norms computed in one
-compiled call, threaded over blocks of samples; only the step-size control stays in Python. The
-operations and their order are those of the stage-by-stage step, so the results are the same bits.
+compiled call, threaded over blocks of samples; with its schedule as a C callback too
+(``compiled_schedule``, :data:`SCHEDULE`) the step-size control runs compiled as well, and nothing of
+the integration is left in Python. The operations and their order are those of the stage-by-stage
+step, so the results are the same bits.
 """
 
 from __future__ import annotations
@@ -152,6 +154,110 @@ def _attempt_serial(rhs, Y, K, P, table, a, b, n_s, h, e5, e3, use_e3, rtol, ato
                    err)
 
 
+# A system that also gives its schedule as a C callback, ``system.compiled_schedule = (schedule, data,
+# row_width)``: ``schedule`` a numba ``cfunc`` of SCHEDULE (number of times; the times; ``data``, the
+# system's tables packed as one float64 array; the output rows (n, row_width)), the rows those of
+# ``stage_schedule``, has its whole integration run compiled (:func:`_integrate_compiled`): the loop below,
+# step for step, without ~85 µs of Python per step (a 50-sample chunk takes ~1100 steps).
+SCHEDULE = types.void(types.int64, types.CPointer(types.float64), types.CPointer(types.float64),
+                      types.CPointer(types.float64))
+
+
+@njit(cache=True)
+def _integrate_compiled(threaded, rhs, schedule, sched_data, row_width, Ya, pa, t_eval, a, b, stage_times, e5, e3,
+                        use_e3, n_s, exponent, rtol, atol, h, h_min, max_steps, out, status):
+    """The step loop of :func:`integrate` for compiled stages and schedule: the same operations in the
+    same order (the same bits). ``Ya`` (n, width) the initial states, ``out`` (n, T, width) with its first
+    time filled, ``status`` (n,) all SUCCESS; returns (n_steps, n_rejected, n_rhs)."""
+    n, width = Ya.shape
+    active = np.arange(n)
+    Ka = np.empty((n_s + 1, n, width))
+    Yi = np.empty((n, width))
+    Y_new = np.empty((n, width))
+    err = np.empty(n)
+    flat = np.empty((n_s + 1, row_width))
+    times = np.empty(n_s + 1)
+    t = t_eval[0]
+    n_steps = n_rejected = n_rhs = 0
+    have_k1 = False
+    i_next = 1
+    T = t_eval.shape[0]
+    while i_next < T and active.shape[0] > 0:
+        if n_steps + n_rejected >= max_steps:
+            for r in range(active.shape[0]):
+                status[active[r]] = 3  # Status.MAX_STEPS
+            break
+        t_next = t_eval[i_next]
+        landing = t + h >= t_next - 1e-12 * max(1.0, abs(t_next))
+        h_step = t_next - t if landing else h
+        for k in range(n_s + 1):
+            times[k] = t + stage_times[k] * h_step
+        schedule(n_s + 1, times.ctypes, sched_data.ctypes, flat.ctypes)
+        if threaded:
+            _attempt_parallel(rhs, Ya, Ka, pa, flat, a, b, n_s, h_step, e5, e3, use_e3, rtol, atol, not have_k1, Yi,
+                              Y_new, err)
+        else:
+            _attempt_serial(rhs, Ya, Ka, pa, flat, a, b, n_s, h_step, e5, e3, use_e3, rtol, atol, not have_k1, Yi,
+                            Y_new, err)
+        n_rhs += n_s + (0 if have_k1 else 1)
+        have_k1 = True
+        m = active.shape[0]
+        keep = np.empty(m, dtype=np.bool_)
+        all_kept = True
+        any_kept = False
+        worst = -np.inf
+        for r in range(m):
+            ok = np.isfinite(err[r])
+            if ok:
+                for c in range(width):
+                    if not np.isfinite(Ka[n_s, r, c]):
+                        ok = False
+                        break
+            keep[r] = ok
+            if ok:
+                any_kept = True
+                if err[r] > worst:
+                    worst = err[r]
+            else:
+                all_kept = False
+        if not any_kept:
+            worst = 0.0
+        if not all_kept:
+            for r in range(m):
+                if not keep[r]:
+                    status[active[r]] = 1  # Status.NONFINITE
+        elif worst <= 1.0:
+            t += h_step
+            Ya, Y_new = Y_new, Ya
+            Ka[0] = Ka[n_s]
+            n_steps += 1
+            factor = min(10.0, 0.9 * worst ** exponent) if worst > 0 else 10.0
+            if landing:
+                for r in range(m):
+                    out[active[r], i_next] = Ya[r]
+                i_next += 1
+                h = max(h, h_step * factor)
+            else:
+                h = h_step * factor
+            continue
+        else:
+            n_rejected += 1
+            h = h_step * max(0.2, 0.9 * worst ** exponent)
+            if h >= h_min:
+                continue
+            for r in range(m):
+                keep[r] = err[r] <= 1.0
+                if not keep[r]:
+                    status[active[r]] = 2  # Status.STEP_SIZE_COLLAPSE
+            h = h_step
+        active, Ya, pa = active[keep], Ya[keep], pa[keep]
+        Ka = np.ascontiguousarray(Ka[:, keep])
+        Yi = np.empty_like(Ya)
+        Y_new = np.empty_like(Ya)
+        err = np.empty(active.shape[0])
+    return n_steps, n_rejected, n_rhs
+
+
 def _stage_state(Y, *args):
     (_stage_state_parallel if len(Y) >= PARALLEL_MIN_BATCH else _stage_state_serial)(Y, *args)
 
@@ -237,6 +343,16 @@ def integrate(
     a_rows = np.ascontiguousarray(tab.a)
     t, h = float(t_eval[0]), float(first_step)
     h_min = 1e-14 * max(1.0, abs(t_eval[-1]))
+    compiled_schedule = getattr(system, "compiled_schedule", None)
+    if rhs_c is not None and compiled_schedule is not None and progress is None:
+        schedule_c, data, row_width = compiled_schedule
+        counts = _integrate_compiled(len(Ya) >= PARALLEL_MIN_BATCH, rhs_c, schedule_c,
+                                     np.ascontiguousarray(data, dtype=float), int(row_width), Ya, pa, t_eval, a_rows,
+                                     tab.b, stage_times, tab.e5, e3, tab.e3 is not None, n_s, exponent, rtol, atol, h,
+                                     h_min, int(max_steps), out, status)
+        x = out[..., :n_x]
+        S_x = out[..., n_x:].reshape(n, t_eval.size, n_x, n_p) if sensitivities else None
+        return Solution(t_eval, x, S_x, status, *(int(c) for c in counts))
     n_steps = n_rejected = n_rhs = 0
     have_k1 = False
     i_next = 1

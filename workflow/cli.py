@@ -148,16 +148,20 @@ def cmd_run(args) -> int:
     check_output_folder("--store", args.store, existing_file_ok=True)  # a file: the store refuses it (3)
     if not args.no_report:
         check_output_folder("--out", args.out)
-    record = _on_cluster(args, lambda executor, quiet: run_analysis(config, args.store, executor, log=_say))
-    if isinstance(record, int):
-        return record
-    print(json.dumps({"store": str(args.store), "timings_s": record.timings, "vertices": record.vertices,
-                      "failed_samples": record.failed_samples,
-                      "computed_chunks": {g: len(c) for g, c in record.computed_chunks.items()}}, indent=2))
-    if not args.no_report:
-        rc = cmd_report(argparse.Namespace(store=args.store, out=args.out, config=config))
-        if rc:
-            return rc
+
+    def work(executor, quiet):
+        record = run_analysis(config, args.store, executor, log=_say)
+        print(json.dumps({"store": str(args.store), "timings_s": record.timings, "vertices": record.vertices,
+                          "failed_samples": record.failed_samples,
+                          "computed_chunks": {g: len(c) for g, c in record.computed_chunks.items()}}, indent=2),
+              flush=True)
+        # the report while the cluster is up: its workers draw the figures
+        return 0 if args.no_report else cmd_report(argparse.Namespace(store=args.store, out=args.out, config=config,
+                                                                       executor=executor))
+
+    rc = _on_cluster(args, work)
+    if rc:
+        return rc
     from .reporting import refinement_verdict
 
     confirmed, line = refinement_verdict(args.store)
@@ -217,7 +221,8 @@ def cmd_report(args) -> int:
 
     check_output_folder("--out", args.out)
     try:
-        files = report_from_store(args.store, Path(args.out), config=getattr(args, "config", None))
+        files = report_from_store(args.store, Path(args.out), config=getattr(args, "config", None),
+                                  executor=getattr(args, "executor", None))
     except (FileNotFoundError, ConfigError) as exc:  # ConfigError: a store of a system not registered here
         print(f"sts-reach: {exc}", file=sys.stderr)
         return 2

@@ -7,7 +7,9 @@ from __future__ import annotations
 
 import contextlib
 import sys
+import threading
 import uuid
+from concurrent.futures import ThreadPoolExecutor
 from typing import Any, Callable, Sequence
 
 
@@ -36,6 +38,17 @@ class SerialExecutor:
         import dask
 
         return dask.compute(*collections, scheduler="synchronous")
+
+    def together(self, thunks: Sequence[Callable[[], Any]]) -> list[Any]:
+        """Each thunk's result, in order; here one after the other."""
+        return [thunk() for thunk in thunks]
+
+    def submit(self, fn: Callable, *args) -> Any:
+        """fn(*args) as a handle for :meth:`result`; here computed at once."""
+        return fn(*args, threads=self.threads)
+
+    def result(self, handle: Any) -> Any:
+        return handle
 
 
 def log_progress(futures: list, label: str) -> None:
@@ -72,7 +85,8 @@ class DaskExecutor:
         batch = uuid.uuid4().hex  # keys unique to this call: a finished call's keys are never reused
         futures = [self.client.submit(fn, *a, threads=1, retries=self.retries, pure=False,
                                       key=f"{label or fn.__name__}-{k}-{batch}") for k, a in enumerate(args)]
-        if self.show_progress and label and sys.stderr.isatty():
+        bar = threading.current_thread() is threading.main_thread()  # one bar at a time: see together()
+        if self.show_progress and label and bar and sys.stderr.isatty():
             print(f"{label}:", file=sys.stderr)
             with contextlib.redirect_stdout(sys.stderr):  # the bar is for people; stdout stays data
                 progress(futures, notebook=False)
@@ -83,3 +97,19 @@ class DaskExecutor:
 
     def compute(self, *collections):
         return self.client.compute(list(collections), sync=True)
+
+    def together(self, thunks: Sequence[Callable[[], Any]]) -> list[Any]:
+        """Each thunk's result, in order, the thunks run at once in threads of this client, so that the
+        tasks they submit share the cluster (progress then comes as lines, not bars)."""
+        if len(thunks) < 2:
+            return [thunk() for thunk in thunks]
+        with ThreadPoolExecutor(len(thunks), thread_name_prefix="sts-reach-together") as pool:
+            return list(pool.map(lambda thunk: thunk(), thunks))
+
+    def submit(self, fn: Callable, *args) -> Any:
+        """fn(*args) as one task on the cluster, running while this process goes on; :meth:`result` waits."""
+        return self.client.submit(fn, *args, threads=1, retries=self.retries, pure=False,
+                                  key=f"{fn.__name__}-{uuid.uuid4().hex}")
+
+    def result(self, handle: Any) -> Any:
+        return handle.result()

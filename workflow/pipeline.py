@@ -8,6 +8,7 @@ for x, y and u → falsification starts → widened bounds → containment → t
 
 from __future__ import annotations
 
+import hashlib
 import json
 import time
 import warnings
@@ -237,7 +238,10 @@ def integration_tasks(config: RunConfig, store: Store, record: RunRecord, log) -
     n_total = sum(store.group_attrs(g)["n_chunks"] for g in groups)
     n_todo = sum(len(v) for v in pending.values())
     log(f"integrations: {n_todo} of {n_total} chunks to compute " + ", ".join(f"{g}: {len(v)}" for g, v in pending.items()))
-    return [(str(store.path), config.to_json(), g, c) for g, chunks in pending.items() for c in chunks]
+    # The simulation chunks (512 samples, ~1.5 s each on the STS system) before the sensitivity chunks (50, ~0.6 s):
+    # the short tasks last, so that the workers finish together (measured: ~0.7 s of one idle worker at the end).
+    order = sorted(pending, key=lambda g: g == "samples")
+    return [(str(store.path), config.to_json(), g, c) for g in order for c in pending[g]]
 
 
 def _run_analysis(config: RunConfig, store: Store, executor, log) -> RunRecord:
@@ -273,6 +277,7 @@ def derived_groups(config: RunConfig, store: Store, executor, record: RunRecord,
     record.phase("sampled bounds", start)
 
     evaluate = vertex_evaluator(config, store, executor, record)
+    checked: dict = {}  # (group, bounds digest) → what the check found, for this run's store
     if "bounds" in missing:
         start = time.perf_counter()
         S_lower, S_upper = stack_bounds(bounds)
@@ -289,9 +294,9 @@ def derived_groups(config: RunConfig, store: Store, executor, record: RunRecord,
         store.write_group("bounds", bounds_dataset(config, bounds, oa.lower, oa.upper, oa.d),
                           attrs={**attrs, "timings": json.dumps(record.timings)})
     if "convergence" in missing:
-        convergence_phase(config, store, executor, edges, nested, evaluate, record, log)
+        convergence_phase(config, store, executor, edges, nested, evaluate, record, log, checked)
     if "falsified" in missing:
-        refinement_phase(config, store, executor, bounds, evaluate, record, log)
+        refinement_phase(config, store, executor, bounds, evaluate, record, log, checked)
     if "guaranteed" in missing:
         guaranteed_phase(config, store, bounds, record, log)
     return record
@@ -321,31 +326,38 @@ def guaranteed_phase(config: RunConfig, store: Store, bounds: dict, record: RunR
     log(f"guaranteed bounds: finite until t = {g.finite_until:g} s ({g.message})")
 
 
-def check_groups(config: RunConfig, store: Store, executor, groups: list[str], bounds: list, label: str
-                 ) -> dict[str, list[Found]]:
+def _bounds_key(lower: np.ndarray, upper: np.ndarray) -> bytes:
+    return hashlib.sha256(np.ascontiguousarray(lower).tobytes() + np.ascontiguousarray(upper).tobytes()).digest()
+
+
+def check_groups(config: RunConfig, store: Store, executor, groups: list[str], bounds: list, label: str,
+                 checked: dict | None = None) -> dict[str, list[Found]]:
     """Every stored trajectory of ``groups`` against each of ``bounds`` [(lower, upper) (T, n_x + n_y + n_u)], chunk
-    by chunk as tasks: per group, one :class:`~sts_core.refinement.Found` per bounds."""
+    by chunk as tasks: per group, one :class:`~sts_core.refinement.Found` per bounds. ``checked`` (group, bounds
+    digest) → Found, within one run, is read and filled: a group is checked against the same bounds once (the
+    refinement's first check is the convergence study's last)."""
     tr = config["trust"]
-    tasks = [(str(store.path), config.to_json(), g, c, bounds, tr["rtol"], tr["atol"])
-             for g in groups for c in range(store.group_attrs(g)["n_chunks"])]
+    checked = {} if checked is None else checked
+    keys = [_bounds_key(lo, up) for lo, up in bounds]
+    todo = {g: [k for k, key in enumerate(keys) if (g, key) not in checked] for g in groups}
+    tasks = [(str(store.path), config.to_json(), g, c, [bounds[k] for k in todo[g]], tr["rtol"], tr["atol"])
+             for g in groups if todo[g] for c in range(store.group_attrs(g)["n_chunks"])]
     results = executor.map(check_chunk, tasks, label=label)
-    out: dict[str, list[Found]] = {}
     for g in groups:
         mine = [r for t, r in zip(tasks, results) if t[2] == g]
-        found = []
-        for b in range(len(bounds)):
+        for j, k in enumerate(todo[g]):
             counts: dict[str, int] = {}
             for r in mine:
-                for k, v in r[b]["counts"].items():
-                    counts[k] = counts.get(k, 0) + v
-            found.append(Found(g, Witnesses.concatenate([r[b]["witnesses"] for r in mine]),
-                               np.concatenate([r[b]["p"] for r in mine]).reshape(-1, len(config.box.names)), counts))
-        out[g] = found
-    return out
+                for name, v in r[j]["counts"].items():
+                    counts[name] = counts.get(name, 0) + v
+            checked[(g, keys[k])] = Found(g, Witnesses.concatenate([r[j]["witnesses"] for r in mine]),
+                                          np.concatenate([r[j]["p"] for r in mine]).reshape(-1, len(config.box.names)),
+                                          counts)
+    return {g: [checked[(g, key)] for key in keys] for g in groups}
 
 
 def convergence_phase(config: RunConfig, store: Store, executor, edges: list[int], nested: list[dict], evaluate,
-                      record: RunRecord, log) -> None:
+                      record: RunRecord, log, checked: dict | None = None) -> None:
     """Proposition 1 from the first N samples of P_b for each N of ``edges``, and how many box corners
     leave each: whether the sample count sufficed (the ``convergence`` group)."""
     start = time.perf_counter()
@@ -357,7 +369,7 @@ def convergence_phase(config: RunConfig, store: Store, executor, edges: list[int
         data[f"{sym}_upper"] = np.stack([oa.upper[:, sl] for oa in oas])
     if store.has_group("corners"):
         found = check_groups(config, store, executor, ["corners"], [(oa.lower, oa.upper) for oa in oas],
-                             "convergence: corners")["corners"]
+                             "convergence: corners", checked)["corners"]
         for sym in ("x", "y", "u", "any"):
             data[f"corners_leaving_{sym}"] = np.array([f.counts[sym] for f in found], dtype=np.int64)
     ds = make_dataset(config.schema, "convergence", data, pr.t_eval).assign_coords(
@@ -404,7 +416,8 @@ def holdout_of(config: RunConfig, store: Store, executor, lower: np.ndarray, upp
     return rec
 
 
-def refinement_phase(config: RunConfig, store: Store, executor, bounds: dict, evaluate, record: RunRecord, log) -> None:
+def refinement_phase(config: RunConfig, store: Store, executor, bounds: dict, evaluate, record: RunRecord, log,
+                     checked: dict | None = None) -> None:
     """The counterexample-guided loop of :func:`sts_core.refinement.refine` on the stored trajectories
     (P_b and the corners; P_s as the holdout set), with the falsification searches and the witness
     segments as tasks, into the ``falsified`` group with a record of every round."""
@@ -416,10 +429,11 @@ def refinement_phase(config: RunConfig, store: Store, executor, bounds: dict, ev
     known = ["samples"] + (["corners"] if store.has_group("corners") else [])
 
     def check_known(lower, upper):
-        return [fs[0] for fs in check_groups(config, store, executor, known, [(lower, upper)], "check").values()]
+        return [fs[0] for fs in check_groups(config, store, executor, known, [(lower, upper)], "check", checked).values()]
 
     def check_holdout(lower, upper):
-        found = check_groups(config, store, executor, ["validation"], [(lower, upper)], "holdout check")["validation"][0]
+        found = check_groups(config, store, executor, ["validation"], [(lower, upper)], "holdout check",
+                             checked)["validation"][0]
         return Found("holdout", found.witnesses, found.p, found.counts)
 
     def sensitivities(P):
@@ -436,7 +450,8 @@ def refinement_phase(config: RunConfig, store: Store, executor, bounds: dict, ev
                     fallback_starts=lambda r, k: latin_hypercube(pr.box, k, f["seed"] + r),
                     check_holdout=check_holdout if store.has_group("validation") else None,
                     max_rounds=f["max_rounds"], starts=f["starts"], n_segment=f["segment_points"],
-                    max_points=f["max_points"], rtol=tr["rtol"], atol=tr["atol"], log=log)
+                    max_points=f["max_points"], rtol=tr["rtol"], atol=tr["atol"], log=log,
+                    together=executor.together)
     t = pr.t_eval
     rec = {
         "converged": result.converged, "time": result.time, "holdout_fed": result.holdout_fed,

@@ -19,6 +19,7 @@ Datasets (as stored, see ``storage/schema.py``: angles in radians) and writes in
 from __future__ import annotations
 
 import json
+import pickle
 import time as _time
 from pathlib import Path
 from typing import Any, Mapping
@@ -29,7 +30,6 @@ import zarr
 from matplotlib.figure import Figure
 
 from sts_core.description import SYMBOLS, Components, ProblemDescription
-from sts_core.description import SYMBOLS
 
 from . import figures as F
 from . import summary as S
@@ -85,9 +85,27 @@ def _fmt(v: Any, digits: int = 4) -> str:
     return str(v).replace("|", "\\|")
 
 
-def _save(fig: Figure, path: Path) -> Path:
-    fig.savefig(path, dpi=DPI, format="png")
-    return path
+class _Drawing:
+    """The report's PNG files: each figure drawn here, or (with an executor) as a task while the next is
+    built, the bytes written here by :meth:`finish`."""
+
+    def __init__(self, executor=None) -> None:
+        self.executor, self.pending = executor, []
+
+    def save(self, fig: Figure, path: Path) -> Path:
+        if self.executor is None:
+            fig.savefig(path, dpi=DPI, format="png")
+        else:
+            from .tasks import render_png
+
+            # pickled here, before this thread touches the figure again (dask would pickle it in its own thread)
+            self.pending.append((path, self.executor.submit(render_png, pickle.dumps(fig), DPI)))
+        return path
+
+    def finish(self) -> None:
+        for path, handle in self.pending:
+            path.write_bytes(self.executor.result(handle))
+        self.pending = []
 
 
 def _sts_components() -> dict[str, Components]:
@@ -264,7 +282,7 @@ def write_report(groups: dict[str, xr.Dataset], out_dir: Path, *, claims: list[d
                  validation_counts: tuple[int, int] | None = None, verdict: list[str] | None = None,
                  description: ProblemDescription | None = None, tolerance: Mapping[str, float] | None = None,
                  trust: dict | None = None, convergence: dict | None = None, guaranteed: dict | None = None,
-                 harder: dict | None = None, extra: dict | None = None) -> list[Path]:
+                 harder: dict | None = None, extra: dict | None = None, executor=None) -> list[Path]:
     """Write every figure (PNG), ``summary.json`` and ``summary.md`` into ``out_dir``; return the paths.
 
     ``groups``: group name → xarray Dataset as stored ("reference", "bounds", "validation"; optionally
@@ -280,7 +298,7 @@ def write_report(groups: dict[str, xr.Dataset], out_dir: Path, *, claims: list[d
     ``groups["validation"]`` holds only a subset of it for the figures (then ``containment`` must be
     given, computed over the whole set). ``trust``, ``convergence``, ``guaranteed``, ``harder``: the
     store's sections (:mod:`workflow.summary`), written to both summaries; ``extra``: further
-    summary.json keys.
+    summary.json keys. ``executor`` (:mod:`workflow.executors`): draw the PNGs as its tasks.
     """
     t_start = _time.perf_counter()
     out_dir = Path(out_dir)
@@ -291,6 +309,8 @@ def write_report(groups: dict[str, xr.Dataset], out_dir: Path, *, claims: list[d
     d = S.report_data(groups)
     notes: list[str] = []
     paths: list[Path] = []
+    drawing = _Drawing(executor)
+    _save = drawing.save
     n_valid = d.values["x"].shape[0] if d.values["x"] is not None else 0
     n_loaded = n_valid
     if validation_counts is not None:
@@ -394,6 +414,7 @@ def write_report(groups: dict[str, xr.Dataset], out_dir: Path, *, claims: list[d
     summary.update({"convergence": convergence, "guaranteed": guaranteed})
     summary.update(extra or {})
     summary.update(harder or {})
+    drawing.finish()
     summary["report_seconds"] = round(_time.perf_counter() - t_start, 3)
     summary = S.to_jsonable(summary)
     js = out_dir / "summary.json"
@@ -415,12 +436,12 @@ def _open(path: Path, group: str) -> xr.Dataset | None:
 
 
 def report_from_store(store_path: str | Path, out_dir: Path, max_figure_samples: int = 2000,
-                      config: "RunConfig | None" = None) -> list[Path]:
+                      config: "RunConfig | None" = None, executor=None) -> list[Path]:
     """The report of a finished store (a comparison store's: :func:`workflow.compare_report.comparison_report`).
     Containment reads the validation and corner groups chunk by chunk; the figures load at most
     ``max_figure_samples`` validation trajectories (every one leaving the bounds first), so memory does
     not grow with the number of samples. ``config``: the store's configuration when already built (the
-    run that made the store), else built from the store."""
+    run that made the store), else built from the store. ``executor``: draw the figures as its tasks."""
     path = Path(store_path)
     if not (path / "zarr.json").exists():
         raise FileNotFoundError(f"{path}: no sts-reach store here")
@@ -484,4 +505,4 @@ def report_from_store(store_path: str | Path, out_dir: Path, max_figure_samples:
     return write_report(groups, Path(out_dir), claims=rows, containment=contained, falsification=record,
                         timings=timings, validation_counts=validation_counts, verdict=S.verdict_lines(trust),
                         description=description, tolerance=tol, trust=trust, convergence=conv, guaranteed=sound,
-                        harder=harder, extra=extra)
+                        harder=harder, extra=extra, executor=executor)

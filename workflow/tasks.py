@@ -171,3 +171,19 @@ def trajectory_hull(store_path: str, config_json: str, threads: int | None = 1) 
             lower = lo if lower is None else np.minimum(lower, lo)
             upper = up if upper is None else np.maximum(upper, up)
     return {f"{sym}_{side}": b[:, sl] for sym, _, sl in systems(config) for side, b in (("lower", lower), ("upper", upper))}
+
+
+def render_png(figure: bytes, dpi: int, threads: int | None = None) -> bytes:
+    """A pickled matplotlib figure drawn as PNG bytes: the report's figures are drawn on the cluster's
+    idle workers while the client builds the next, and written by the client (a remote worker need not
+    see the report folder)."""
+    import io
+    import pickle
+
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+
+    figure = pickle.loads(figure)
+    FigureCanvasAgg(figure)
+    buffer = io.BytesIO()
+    figure.savefig(buffer, dpi=dpi, format="png")
+    return buffer.getvalue()

@@ -1,6 +1,8 @@
 """The batched integrator of `eq:Nonlinear` with `eq:sensitivity system`: accuracy against SciPy and
 finite differences, the compiled kernels against the NumPy equations, failure handling."""
 
+import ctypes
+
 import numpy as np
 import pytest
 from scipy.integrate import solve_ivp
@@ -167,21 +169,45 @@ class _PythonStages:
         return self.loop.sensitivity_rhs(sched, Y, p)
 
 
+class _CompiledStepOnly:
+    """The STS closed loop without its compiled schedule: the compiled step inside the Python step loop."""
+
+    def __init__(self, loop):
+        self.loop = loop
+
+    def __getattr__(self, name):
+        if name == "compiled_schedule":
+            raise AttributeError(name)
+        return getattr(self.loop, name)
+
+
 @pytest.mark.parametrize("n", [3, 70])  # the serial and the threaded compiled step
-def test_the_compiled_step_is_the_python_step_bit_for_bit(problem, n):
+def test_the_compiled_integration_and_step_are_the_python_step_bit_for_bit(problem, n):
+    """The whole loop compiled (stages and schedule as C callbacks), the compiled step in the Python loop,
+    and the stage-by-stage Python step: the same bits, step counts and statuses, a failing sample included."""
     cl = problem.closed_loop
-    assert hasattr(cl, "compiled_stages")
+    assert hasattr(cl, "compiled_stages") and hasattr(cl, "compiled_schedule")
     P = latin_hypercube(problem.box, n, 5)
-    P[1, 2] = np.nan  # a sample that fails: the active set shrinks in both
+    P[1, 2] = np.nan  # a sample that fails: the active set shrinks in all three
     t = problem.t_eval[:60]
     for sens in (False, True):
-        fast = integrate(cl, P, t, sensitivities=sens)
         slow = integrate(_PythonStages(cl), P, t, sensitivities=sens)
-        np.testing.assert_array_equal(fast.x, slow.x)
-        np.testing.assert_array_equal(fast.status, slow.status)
-        assert fast.status[1] != Status.SUCCESS and (fast.n_steps, fast.n_rhs) == (slow.n_steps, slow.n_rhs)
-        if sens:
-            np.testing.assert_array_equal(fast.S_x, slow.S_x)
+        for fast in (integrate(cl, P, t, sensitivities=sens), integrate(_CompiledStepOnly(cl), P, t, sensitivities=sens)):
+            np.testing.assert_array_equal(fast.x, slow.x)
+            np.testing.assert_array_equal(fast.status, slow.status)
+            assert fast.status[1] != Status.SUCCESS
+            assert (fast.n_steps, fast.n_rejected, fast.n_rhs) == (slow.n_steps, slow.n_rejected, slow.n_rhs)
+            if sens:
+                np.testing.assert_array_equal(fast.S_x, slow.S_x)
+
+
+def test_the_compiled_integration_stops_at_max_steps_like_the_python_loop(problem):
+    P = latin_hypercube(problem.box, 4, 2)
+    fast = integrate(problem.closed_loop, P, problem.t_eval, max_steps=50)
+    slow = integrate(_PythonStages(problem.closed_loop), P, problem.t_eval, max_steps=50)
+    assert np.all(fast.status == Status.MAX_STEPS) and fast.n_steps + fast.n_rejected == 50
+    np.testing.assert_array_equal(fast.status, slow.status)
+    np.testing.assert_array_equal(fast.x, slow.x)  # the times reached before the budget ran out; NaN after
 
 
 @pytest.mark.parametrize("gain", [None, "authors-tcst"])
@@ -193,6 +219,11 @@ def test_compiled_schedule_rows_are_the_numpy_schedule(gain):
     t = np.concatenate([np.random.default_rng(0).uniform(0, 3.5, 3000), [0.0, 3.5, 3.5 - 1e-9, -1.0, 4.0],
                         cl.reference.breaks])
     rows = cl.stage_schedule(t)
+    fn, data, width = cl.compiled_schedule  # the C callback of the compiled integration: the same rows, bit for bit
+    c_rows = np.empty((len(t), width))
+    ptr = [a.ctypes.data_as(ctypes.POINTER(ctypes.c_double)) for a in (t, data, c_rows)]
+    fn.ctypes(len(t), *ptr)
+    np.testing.assert_array_equal(c_rows, rows)
     x_hat, u_hat, K = cl.schedule(t)
     np.testing.assert_array_equal(rows[:, :6], x_hat)
     np.testing.assert_array_equal(rows[:, 6:10], u_hat)

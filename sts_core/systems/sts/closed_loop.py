@@ -55,6 +55,14 @@ class STSClosedLoop:
         fn, args = self._tables
         return fn(np.ascontiguousarray(t, dtype=float), *args)
 
+    @cached_property
+    def compiled_schedule(self):
+        """:meth:`stage_schedule` as a C callback with its packed tables (:data:`sts_core.sensitivity.SCHEDULE`):
+        the whole integration then runs compiled."""
+        fn, args = self._tables
+        pack = kernels.pack_tabulated_schedule if fn is kernels.tabulated_schedule_rows else kernels.pack_lqr_schedule
+        return kernels.stage_schedule, pack(*args), 34
+
     @property
     def compiled_stages(self):
         """The batch right-hand sides f_cl and [f_cl; vec(Ṡ)] as C callbacks of the compiled step

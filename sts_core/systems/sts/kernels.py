@@ -16,7 +16,7 @@ import numpy as np
 from numba import carray, cfunc, njit, prange
 
 from . import _generated
-from ...sensitivity import PARALLEL_MIN_BATCH, STAGE_RHS
+from ...sensitivity import PARALLEL_MIN_BATCH, SCHEDULE, STAGE_RHS
 
 _mass_and_forcing = njit(cache=True)(_generated.mass_and_forcing)
 _residual_jacobians = njit(cache=True)(_generated.residual_jacobians)
@@ -295,3 +295,61 @@ def tabulated_schedule_rows(ts, x, c, t_grid, K_table):
             for b in range(6):
                 out[k, 10 + 6 * a + b] = (1 - w) * K_table[i, a, b] + w * K_table[i + 1, a, b]
     return out[:, :34].copy()
+
+
+# The schedule rows as one C callback of the compiled integration (sts_core.sensitivity.SCHEDULE): the
+# tables of the reference and of the gain packed into one float64 array, a header first.
+SCHEDULE_HEADER = 9  # kind (0 LQR, 1 tabulated), length, m, order + 1, columns, then per kind (see the packers)
+
+
+def pack_lqr_schedule(x, c, dense_ts, t_old, h, F_reversed, y_old, R_inv, tf) -> np.ndarray:
+    """The arguments of :func:`lqr_schedule_rows` after ``ts`` as one array for :func:`stage_schedule`."""
+    k, m, ncol = c.shape
+    q, md, ny = F_reversed.shape
+    parts = [x, c, dense_ts, t_old, h, F_reversed, y_old, R_inv]
+    body = np.concatenate([np.ascontiguousarray(a, dtype=float).ravel() for a in parts])
+    head = np.array([0, SCHEDULE_HEADER + body.size, m, k, ncol, md, q, ny, tf], dtype=float)
+    return np.concatenate([head, body])
+
+
+def pack_tabulated_schedule(x, c, t_grid, K_table) -> np.ndarray:
+    """The arguments of :func:`tabulated_schedule_rows` after ``ts`` as one array for :func:`stage_schedule`."""
+    k, m, ncol = c.shape
+    body = np.concatenate([np.ascontiguousarray(a, dtype=float).ravel() for a in (x, c, t_grid, K_table)])
+    head = np.array([1, SCHEDULE_HEADER + body.size, m, k, ncol, len(t_grid), 0, 0, 0], dtype=float)
+    return np.concatenate([head, body])
+
+
+@njit(cache=True)
+def _schedule_rows(ts, D):
+    """(n, 34) rows at the times ts from the packed tables D (views, no copies)."""
+    m, k, ncol = int(D[2]), int(D[3]), int(D[4])
+    o = SCHEDULE_HEADER
+    x = D[o:o + m + 1]
+    o += m + 1
+    c = D[o:o + k * m * ncol].reshape((k, m, ncol))
+    o += k * m * ncol
+    if D[0] == 0.0:
+        md, q, ny = int(D[5]), int(D[6]), int(D[7])
+        dense_ts = D[o:o + md + 1]
+        o += md + 1
+        t_old = D[o:o + md]
+        o += md
+        h = D[o:o + md]
+        o += md
+        F = D[o:o + q * md * ny].reshape((q, md, ny))
+        o += q * md * ny
+        y_old = D[o:o + md * ny].reshape((md, ny))
+        o += md * ny
+        R_inv = D[o:o + 16].reshape((4, 4))
+        return lqr_schedule_rows(ts, x, c, dense_ts, t_old, h, F, y_old, R_inv, D[8])
+    g = int(D[5])
+    t_grid = D[o:o + g]
+    o += g
+    return tabulated_schedule_rows(ts, x, c, t_grid, D[o:o + g * 24].reshape((g, 4, 6)))
+
+
+@cfunc(SCHEDULE, cache=True)
+def stage_schedule(n, times, data, out):
+    D = carray(data, (int(carray(data, (2,))[1]),))
+    carray(out, (n, 34))[:, :] = _schedule_rows(carray(times, (n,)), D)
