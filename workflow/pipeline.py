@@ -139,16 +139,25 @@ def sampled_sensitivity_bounds(config: RunConfig, store: Store, executor, edges:
     status = store.read_region("samples", "status", slice(None))
     edges = edges or [len(status)]
     step = BOUNDS_WINDOW * int(store.group_attrs("samples")["chunk_size"])
-    parts: list[list] = []
-    ends: list[int] = []
+    windows: list[tuple[int, int]] = []  # (start, stop): no window crosses an edge or exceeds `step` samples
     begin = 0
     for end in edges:
-        for start in range(begin, end, step):
-            stop = min(start + step, end)
-            lazy = lazy_sensitivities(config, store, slice(start, stop))
-            parts.append(executor.compute(*[b for S in lazy for b in sampled_bounds(S, "sample", check=False)]))
-            ends.append(stop)
+        windows += [(start, min(start + step, end)) for start in range(begin, end, step)]
         begin = end
+    # Windows go to the cluster together, at most `step` samples per graph: the small windows of the first
+    # edges (50, 100, 200, ...) make one graph, not one each (each compute costs ~0.3 s of scheduling)
+    parts: list[list] = []
+    ends: list[int] = []
+    group: list[tuple[int, int]] = []
+    for k, window in enumerate(windows):
+        group.append(window)
+        if k + 1 == len(windows) or windows[k + 1][1] - group[0][0] > step:
+            lazies = [lazy_sensitivities(config, store, slice(*w)) for w in group]
+            flat = executor.compute(*[b for lazy in lazies for S in lazy for b in sampled_bounds(S, "sample", check=False)])
+            n_b = 2 * len(SYMBOLS)
+            parts += [list(flat[n_b * j:n_b * (j + 1)]) for j in range(len(group))]
+            ends += [w[1] for w in group]
+            group = []
     n_failed = int(np.sum(status != 0))
     out = []
     for end in edges:

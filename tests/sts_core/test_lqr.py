@@ -105,3 +105,11 @@ def test_the_authors_tcst_gain_is_another_controller_than_the_papers(problem):
     rel = np.linalg.norm(K - K_paper, axis=(1, 2)) / np.linalg.norm(K_paper, axis=(1, 2))
     assert 0.28 < rel[t <= 3.0].min() and rel[t <= 3.0].max() < 0.39 and 0.35 < np.median(rel) < 0.38
     assert 1e3 < np.linalg.norm(K[-1]) < 3e3 < 1e5 < np.linalg.norm(K_paper[-1])
+
+
+def test_a_diverging_riccati_solve_fails_naming_eq_ric(problem):
+    """S = 1e200 overflows dP/dτ at once: refused by name (solve_ivp itself would step on with t = NaN)."""
+    import pytest
+
+    with pytest.raises(RuntimeError, match=r"Riccati equation \(eq:Ric\) failed: dP/dtau is not finite at t = 3.5 s"):
+        LQRGain(problem.reference, problem.Q, problem.R, np.full(6, 1e200))

@@ -149,10 +149,10 @@ def test_task_dying_between_data_and_record_is_recomputed(tmp_path, small_config
     _bounds_equal(store, reference_store)
 
 
-# The kill point of the run: a chunk drawn with a fixed seed among the small configuration's (3 sample
-# chunks, then 2 validation chunks, computed in this order by --serial), the same on every run; never
-# the first, so that the kill always leaves completed chunks that the rerun must keep.
-KILL_POINTS = [("samples", 1), ("samples", 2), ("validation", 0), ("validation", 1)]
+# The kill point of the run: a chunk drawn with a fixed seed among the small configuration's (2 validation
+# chunks, then 3 sample chunks: the simulation chunks go first, computed in this order by --serial), the
+# same on every run; never the first, so that the kill always leaves completed chunks that the rerun must keep.
+KILL_POINTS = [("validation", 1), ("samples", 0), ("samples", 1), ("samples", 2)]
 KILL_AT = KILL_POINTS[int(np.random.default_rng(20180607).integers(len(KILL_POINTS)))]
 
 
@@ -176,8 +176,8 @@ def test_killed_run_at_a_random_point_resumes(tmp_path, small_config, reference_
                for g in ("samples", "validation")}
     expected = {"samples": [0, 1, 2], "validation": [0, 1]}
     expected[group] = [c for c in expected[group] if c >= chunk]
-    if group == "validation":
-        expected["samples"] = []
+    if group == "samples":
+        expected["validation"] = []
     assert missing == expected  # the fault happened where it was meant to
     assert not (store / "bounds").exists()
     resumed = json.loads(sts_reach("run", "--config", str(small_config), "--store", str(store), "--serial",

@@ -70,6 +70,10 @@ class _DenseTable:
         return y + self.y_old[seg]
 
 
+class _Diverged(ArithmeticError):
+    pass
+
+
 @dataclass(frozen=True, eq=False)
 class LQRGain:
     """K_LQR(t) = R⁻¹ B2(t)ᵀ P(t) (`eq:LQRgain`), P from `eq:Ric` solved backwards from P(tf) = S.
@@ -96,11 +100,16 @@ class LQRGain:
         table = self.reference.table
 
         def rhs(tau, y):  # τ = tf − t, so dP/dτ = −Ṗ; compiled: the NumPy form cost 0.35 s per process
-            return riccati_rhs(tau, y, tf, table.x, table.c, Q, R_inv)
+            dP = riccati_rhs(tau, y, tf, table.x, table.c, Q, R_inv)
+            if not np.isfinite(dP).all():  # solve_ivp would go on with t = NaN for ever (S = 1e200 did)
+                raise _Diverged(f"dP/dtau is not finite at t = {tf - tau:g} s")
+            return dP
 
-        with np.errstate(over="ignore", invalid="ignore"):  # a diverging solve fails below, naming eq:Ric
+        try:
             sol = solve_ivp(rhs, (0.0, tf), S.ravel(), method="DOP853", rtol=self.rtol, atol=self.atol,
                             dense_output=True)
+        except _Diverged as exc:
+            raise RuntimeError(f"Riccati equation (eq:Ric) failed: {exc}") from None
         if not sol.success:
             raise RuntimeError(f"Riccati equation (eq:Ric) failed: {sol.message}")
         object.__setattr__(self, "_solution", sol.sol)
