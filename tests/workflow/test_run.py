@@ -98,8 +98,9 @@ def test_killed_run_resumes_with_only_the_missing_chunks(tmp_path, small_config)
     assert list(_open(broken, "samples/completion").chunk_complete.values) == [1, 0, 0]
     resumed = json.loads(sts_reach("run", "--config", str(small_config), "--store", str(broken), "--serial",
                                    "--no-report").stdout)
-    # chunk 0 kept; chunk 1 (data without record) and chunk 2 recomputed; validation not yet started
-    assert resumed["computed_chunks"] == {"samples": 2, "validation": 2}
+    # chunk 0 kept; chunk 1 (data without record) and chunk 2 recomputed; validation done before (the
+    # simulation chunks go first)
+    assert resumed["computed_chunks"] == {"samples": 2, "validation": 0}
     a, b = _open(whole, "bounds").load(), _open(broken, "bounds").load()
     for name in a.data_vars:
         np.testing.assert_array_equal(a[name].values, b[name].values, err_msg=name)
