@@ -7,6 +7,7 @@ $(BIN)/sts-reach: pyproject.toml
 	$(PYTHON) -m venv $(VENV)
 	$(BIN)/python -m pip install --quiet --upgrade pip
 	$(BIN)/python -m pip install --quiet -e '.[test]'
+	$(BIN)/sts-reach compile > /dev/null  # numba's cache, so that no process of the first run compiles
 	touch $@
 
 .PHONY: install run test

@@ -19,8 +19,8 @@ has collapsed) is frozen and recorded in ``status``; the others go on (diffrax's
 A system that gives its batch right-hand sides as C callbacks (``compiled_stages``, see
 :data:`STAGE_RHS`) has every stage of a step, the new state and the error norms computed in one
 compiled call, threaded over blocks of samples; with its schedule as a C callback too
-(``compiled_schedule``, :data:`SCHEDULE`) the step-size control runs compiled as well, and nothing of
-the integration is left in Python. The operations and their order are those of the stage-by-stage
+(``compiled_schedule``, :data:`SCHEDULE`) the step-size control of a one-thread integration (a task
+on a worker) runs compiled as well, and nothing of the integration is left in Python. The operations and their order are those of the stage-by-stage
 step, so the results are the same bits.
 """
 
@@ -30,6 +30,7 @@ from dataclasses import dataclass
 from enum import IntEnum
 from typing import Callable
 
+import numba
 import numpy as np
 from numba import njit, prange, types
 
@@ -164,11 +165,13 @@ SCHEDULE = types.void(types.int64, types.CPointer(types.float64), types.CPointer
 
 
 @njit(cache=True)
-def _integrate_compiled(threaded, rhs, schedule, sched_data, row_width, Ya, pa, t_eval, a, b, stage_times, e5, e3,
-                        use_e3, n_s, exponent, rtol, atol, h, h_min, max_steps, out, status):
-    """The step loop of :func:`integrate` for compiled stages and schedule: the same operations in the
-    same order (the same bits). ``Ya`` (n, width) the initial states, ``out`` (n, T, width) with its first
-    time filled, ``status`` (n,) all SUCCESS; returns (n_steps, n_rejected, n_rhs)."""
+def _integrate_compiled(rhs, schedule, sched_data, row_width, Ya, pa, t_eval, a, b, stage_times, e5, e3, use_e3, n_s,
+                        exponent, rtol, atol, h, h_min, max_steps, out, status):
+    """The step loop of :func:`integrate` for compiled stages and schedule, one thread: the same operations
+    in the same order (the same bits). ``Ya`` (n, width) the initial states, ``out`` (n, T, width) with its
+    first time filled, ``status`` (n,) all SUCCESS; returns (n_steps, n_rejected, n_rhs). (A threaded
+    batch keeps the Python loop around the threaded step: a second compiled loop would double the compile
+    time of a first run for a per-step cost that large batches do not notice.)"""
     n, width = Ya.shape
     active = np.arange(n)
     Ka = np.empty((n_s + 1, n, width))
@@ -193,12 +196,8 @@ def _integrate_compiled(threaded, rhs, schedule, sched_data, row_width, Ya, pa, 
         for k in range(n_s + 1):
             times[k] = t + stage_times[k] * h_step
         schedule(n_s + 1, times.ctypes, sched_data.ctypes, flat.ctypes)
-        if threaded:
-            _attempt_parallel(rhs, Ya, Ka, pa, flat, a, b, n_s, h_step, e5, e3, use_e3, rtol, atol, not have_k1, Yi,
-                              Y_new, err)
-        else:
-            _attempt_serial(rhs, Ya, Ka, pa, flat, a, b, n_s, h_step, e5, e3, use_e3, rtol, atol, not have_k1, Yi,
-                            Y_new, err)
+        _attempt_serial(rhs, Ya, Ka, pa, flat, a, b, n_s, h_step, e5, e3, use_e3, rtol, atol, not have_k1, Yi, Y_new,
+                        err)
         n_rhs += n_s + (0 if have_k1 else 1)
         have_k1 = True
         m = active.shape[0]
@@ -229,12 +228,15 @@ def _integrate_compiled(threaded, rhs, schedule, sched_data, row_width, Ya, pa, 
         elif worst <= 1.0:
             t += h_step
             Ya, Y_new = Y_new, Ya
-            Ka[0] = Ka[n_s]
+            for r in range(m):  # explicit loops here and below: numba's array assignment is slow to compile
+                for c in range(width):
+                    Ka[0, r, c] = Ka[n_s, r, c]
             n_steps += 1
             factor = min(10.0, 0.9 * worst ** exponent) if worst > 0 else 10.0
             if landing:
                 for r in range(m):
-                    out[active[r], i_next] = Ya[r]
+                    for c in range(width):
+                        out[active[r], i_next, c] = Ya[r, c]
                 i_next += 1
                 h = max(h, h_step * factor)
             else:
@@ -250,11 +252,29 @@ def _integrate_compiled(threaded, rhs, schedule, sched_data, row_width, Ya, pa, 
                 if not keep[r]:
                     status[active[r]] = 2  # Status.STEP_SIZE_COLLAPSE
             h = h_step
-        active, Ya, pa = active[keep], Ya[keep], pa[keep]
-        Ka = np.ascontiguousarray(Ka[:, keep])
-        Yi = np.empty_like(Ya)
-        Y_new = np.empty_like(Ya)
-        err = np.empty(active.shape[0])
+        # the samples kept, in order, in place
+        m_new = 0
+        for r in range(m):
+            if keep[r]:
+                active[m_new] = active[r]
+                for c in range(width):
+                    Ya[m_new, c] = Ya[r, c]
+                for c in range(pa.shape[1]):
+                    pa[m_new, c] = pa[r, c]
+                for k in range(n_s + 1):
+                    for c in range(width):
+                        Ka[k, m_new, c] = Ka[k, r, c]
+                m_new += 1
+        active, Ya, pa = active[:m_new], Ya[:m_new], pa[:m_new]
+        K_kept = np.empty((n_s + 1, m_new, width))
+        for k in range(n_s + 1):
+            for r in range(m_new):
+                for c in range(width):
+                    K_kept[k, r, c] = Ka[k, r, c]
+        Ka = K_kept
+        Yi = np.empty((m_new, width))
+        Y_new = np.empty((m_new, width))
+        err = np.empty(m_new)
     return n_steps, n_rejected, n_rhs
 
 
@@ -344,9 +364,10 @@ def integrate(
     t, h = float(t_eval[0]), float(first_step)
     h_min = 1e-14 * max(1.0, abs(t_eval[-1]))
     compiled_schedule = getattr(system, "compiled_schedule", None)
-    if rhs_c is not None and compiled_schedule is not None and progress is None:
+    threaded = len(Ya) >= PARALLEL_MIN_BATCH and numba.get_num_threads() > 1
+    if rhs_c is not None and compiled_schedule is not None and progress is None and not threaded:
         schedule_c, data, row_width = compiled_schedule
-        counts = _integrate_compiled(len(Ya) >= PARALLEL_MIN_BATCH, rhs_c, schedule_c,
+        counts = _integrate_compiled(rhs_c, schedule_c,
                                      np.ascontiguousarray(data, dtype=float), int(row_width), Ya, pa, t_eval, a_rows,
                                      tab.b, stage_times, tab.e5, e3, tab.e3 is not None, n_s, exponent, rtol, atol, h,
                                      h_min, int(max_steps), out, status)

@@ -230,6 +230,23 @@ def cmd_report(args) -> int:
     return 0
 
 
+def cmd_compile(args) -> int:
+    from .config import ConfigError, RunConfig
+    from .tasks import compile_kernels
+
+    try:
+        config = RunConfig.from_file(args.config)
+    except ConfigError as exc:
+        print(f"sts-reach: configuration error: {exc}", file=sys.stderr)
+        return 2
+    import numba
+
+    seconds = compile_kernels(config)
+    print(json.dumps({"system": config.description.name, "seconds": seconds,
+                      "numba_cache_dir": numba.config.CACHE_DIR or "next to the package's sources"}, indent=2))
+    return 0
+
+
 def cmd_bench(args) -> int:
     from .bench import run_bench
     from .config import ConfigError
@@ -331,6 +348,11 @@ def main(argv: list[str] | None = None) -> int:
     compare.add_argument("--out", default="sts-reach-compare-report", help="report folder (default ./sts-reach-compare-report)")
     compare.add_argument("--no-report", action="store_true", help="do not write the report")
     compare.set_defaults(func=cmd_compare)
+
+    comp = sub.add_parser("compile", **common, help="compile the numba kernels of the configuration into numba's cache "
+                          "(make install does it; otherwise the first run's workers compile them, each)")
+    comp.add_argument("--config", help="TOML configuration (defaults: the paper's)")
+    comp.set_defaults(func=cmd_compile)
 
     bench = sub.add_parser("bench", **common, help="the benchmark, as JSON")
     bench.add_argument("--samples", type=int, default=500, help="P_b samples of the pipeline run (default 500)")

@@ -65,6 +65,32 @@ def run_chunk(store_path: str, config_json: str, group: str, chunk: int, threads
             "steps": sol.n_steps, "rhs": sol.n_rhs, "started": started, "seconds": time.perf_counter() - start}
 
 
+def compile_kernels(config: RunConfig) -> dict[str, float]:
+    """Every numba kernel a run of ``config`` calls, compiled into numba's cache (or loaded from it), and the
+    seconds it took: one sample with and without sensitivities on one thread (a worker's tasks), then a
+    batch on all threads (an in-process run). ``make install`` does it (``sts-reach compile``), so that the
+    first run's processes load the kernels instead of each compiling them."""
+    import numba
+
+    from sts_core.sensitivity import PARALLEL_MIN_BATCH
+
+    threads = numba.get_num_threads()
+    start = time.perf_counter()
+    d = config.description
+    short = d.t_eval[:3]
+    integ = config["integration"]
+    out = {"description": round(time.perf_counter() - start, 3)}
+    for label, n, k in (("one thread", 1, 1), ("all threads", PARALLEL_MIN_BATCH, threads)):
+        numba.set_num_threads(k)
+        begin = time.perf_counter()
+        for sensitivities in (False, True):
+            integrate(d.system, np.tile(d.box.nominal, (n, 1)), short, sensitivities=sensitivities, rtol=integ["rtol"],
+                      atol=integ["atol"], method=integ["method"])
+        out[label] = round(time.perf_counter() - begin, 3)
+    numba.set_num_threads(threads)
+    return out
+
+
 def simulate_vertices(config_json: str, vertices: np.ndarray, threads: int | None = 1) -> np.ndarray:
     """Closed-loop states at parameter vertices, (m, T, n_x) (Φ^x at π of Proposition 1)."""
     limit_threads(threads)

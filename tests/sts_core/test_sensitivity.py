@@ -3,6 +3,7 @@ finite differences, the compiled kernels against the NumPy equations, failure ha
 
 import ctypes
 
+import numba
 import numpy as np
 import pytest
 from scipy.integrate import solve_ivp
@@ -190,9 +191,19 @@ def test_the_compiled_integration_and_step_are_the_python_step_bit_for_bit(probl
     P = latin_hypercube(problem.box, n, 5)
     P[1, 2] = np.nan  # a sample that fails: the active set shrinks in all three
     t = problem.t_eval[:60]
+    threads = numba.get_num_threads()
+
+    def one_thread(system, sens):  # the compiled loop runs on one thread (on more, a large batch keeps the Python loop)
+        numba.set_num_threads(1)
+        try:
+            return integrate(system, P, t, sensitivities=sens)
+        finally:
+            numba.set_num_threads(threads)
+
     for sens in (False, True):
         slow = integrate(_PythonStages(cl), P, t, sensitivities=sens)
-        for fast in (integrate(cl, P, t, sensitivities=sens), integrate(_CompiledStepOnly(cl), P, t, sensitivities=sens)):
+        for fast in (one_thread(cl, sens), integrate(cl, P, t, sensitivities=sens),
+                     integrate(_CompiledStepOnly(cl), P, t, sensitivities=sens)):
             np.testing.assert_array_equal(fast.x, slow.x)
             np.testing.assert_array_equal(fast.status, slow.status)
             assert fast.status[1] != Status.SUCCESS

@@ -2,8 +2,12 @@
 missing or unwritable folders and unreachable schedulers in one line naming the culprit (never a
 traceback), and every exit status in --help. Each case runs the real command (a process)."""
 
+import json
+import os
 import re
 import socket
+import subprocess
+import sys
 import tempfile
 import time
 from pathlib import Path
@@ -190,6 +194,39 @@ def test_help_lists_every_exit_status():
 
     codes = re.findall(r"^  (\d)  ", EXIT_STATUS, flags=re.M)
     assert codes == ["0", "1", "2", "3", "4", "5"]
-    for command in ([], ["run"], ["status"], ["report"], ["compare"], ["bench"]):
+    for command in ([], ["run"], ["status"], ["report"], ["compare"], ["compile"], ["bench"]):
         out = sts_reach(*command, "--help").stdout
         assert "exit status:" in out and all(re.search(rf"^  {c}  \S", out, flags=re.M) for c in codes), command
+
+
+def test_compile_fills_numbas_cache_so_that_a_run_process_compiles_nothing(tmp_path):
+    """`sts-reach compile` (what `make install` runs) into an empty numba cache; then a worker's task in a new
+    process finds every kernel of the compiled integration there: cache hits, no misses."""
+    import json
+    import subprocess
+    import sys
+
+    cache = tmp_path / "numba-cache"
+    cache.mkdir()
+    env = {"NUMBA_CACHE_DIR": str(cache)}
+    out = json.loads(sts_reach("compile", env=env).stdout)
+    assert out["system"] == "sts" and out["numba_cache_dir"] == str(cache)
+    assert set(out["seconds"]) == {"description", "one thread", "all threads"}
+    assert any(cache.rglob("*.nbi"))
+    probe = """
+import json, numba
+from sts_core.sensitivity import _integrate_compiled
+from workflow.config import RunConfig
+from workflow.tasks import limit_threads, simulate
+config = RunConfig.from_file(None)
+limit_threads(1)
+d = config.description
+for sens in (False, True):
+    simulate(config, d.box.nominal[None], sensitivities=sens)
+stats = _integrate_compiled.stats
+print(json.dumps({"hits": sum(stats.cache_hits.values()), "misses": sum(stats.cache_misses.values())}))
+"""
+    proc = subprocess.run([sys.executable, "-c", probe], env={**os.environ, **env}, capture_output=True,
+                          text=True, check=True, cwd=tmp_path)
+    assert json.loads(proc.stdout.strip().splitlines()[-1]) == {"hits": 1, "misses": 0}
+

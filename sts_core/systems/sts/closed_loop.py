@@ -56,18 +56,24 @@ class STSClosedLoop:
         return fn(np.ascontiguousarray(t, dtype=float), *args)
 
     @cached_property
+    def _packed_tables(self) -> tuple[str, np.ndarray]:
+        fn, args = self._tables
+        if fn is kernels.tabulated_schedule_rows:
+            return "tabulated_schedule", kernels.pack_tabulated_schedule(*args)
+        return "lqr_schedule", kernels.pack_lqr_schedule(*args)
+
+    @property
     def compiled_schedule(self):
         """:meth:`stage_schedule` as a C callback with its packed tables (:data:`sts_core.sensitivity.SCHEDULE`):
         the whole integration then runs compiled."""
-        fn, args = self._tables
-        pack = kernels.pack_tabulated_schedule if fn is kernels.tabulated_schedule_rows else kernels.pack_lqr_schedule
-        return kernels.stage_schedule, pack(*args), 34
+        name, data = self._packed_tables
+        return kernels.callback(name), data, 34
 
     @property
-    def compiled_stages(self):
+    def compiled_stages(self) -> "_Callbacks":
         """The batch right-hand sides f_cl and [f_cl; vec(Ṡ)] as C callbacks of the compiled step
-        (:data:`sts_core.sensitivity.STAGE_RHS`)."""
-        return kernels.stage_rhs, kernels.stage_sensitivity_rhs
+        (:data:`sts_core.sensitivity.STAGE_RHS`), each compiled when first taken."""
+        return _Callbacks(("rhs", "sensitivity_rhs"))
 
     def rhs(self, sched, x: np.ndarray, p: np.ndarray) -> np.ndarray:
         """f_cl(t, x, p) for a batch (compiled kernel; :meth:`rhs_reference` is the NumPy twin)."""
@@ -92,6 +98,19 @@ class STSClosedLoop:
     def input_sensitivity(self, sched, S_x: np.ndarray) -> np.ndarray:
         """S^u = −K_LQR S^x (`eq:sensitivity u reduced`), with K_LQR from ``sched``."""
         return input_sensitivity(sched[2], S_x)
+
+
+class _Callbacks:
+    """A pair of :func:`kernels.callback` names, indexed like the pair of callbacks they name."""
+
+    def __init__(self, names: tuple[str, str]):
+        self.names = names
+
+    def __getitem__(self, k: int):
+        return kernels.callback(self.names[k])
+
+    def __len__(self) -> int:
+        return len(self.names)
 
 
 def input_sensitivity(K_lqr: np.ndarray, S_x: np.ndarray) -> np.ndarray:

@@ -11,6 +11,7 @@ written as loops: numba's ``@`` calls BLAS, whose per-call cost dominates at the
 from __future__ import annotations
 
 import math
+from functools import lru_cache
 
 import numpy as np
 from numba import carray, cfunc, njit, prange
@@ -160,16 +161,28 @@ def _unpack_schedule(S):
     return S[0:6], S[6:10], K
 
 
-@cfunc(STAGE_RHS, cache=True)
 def stage_rhs(n, y, p, sched, out):
     x_hat, u_hat, K = _unpack_schedule(carray(sched, (34,)))
     _rhs_block(0, n, carray(y, (n, 6)), carray(p, (n, 12)), x_hat, u_hat, K, carray(out, (n, 6)))
 
 
-@cfunc(STAGE_RHS, cache=True)
 def stage_sensitivity_rhs(n, y, p, sched, out):
     x_hat, u_hat, K = _unpack_schedule(carray(sched, (34,)))
     _sensitivity_block(0, n, carray(y, (n, 78)), carray(p, (n, 12)), x_hat, u_hat, K, carray(out, (n, 78)))
+
+
+@njit(cache=True)
+def _count_below(a, v, right):
+    """np.searchsorted(a, v, side="right" if right else "left") for a sorted 1-D ``a`` and a scalar ``v``, by
+    bisection (numba's searchsorted took seconds to compile, in every worker of a first run)."""
+    lo, hi = 0, a.shape[0]
+    while lo < hi:
+        mid = (lo + hi) // 2
+        if a[mid] < v or (right and a[mid] == v):
+            lo = mid + 1
+        else:
+            hi = mid
+    return lo
 
 
 # The schedule rows [x̂, û, K] at the stage times, compiled: the same evaluation as the reference's
@@ -182,7 +195,7 @@ def _reference_rows(ts, x, c, out):
     m, order = c.shape[1], c.shape[0] - 1
     for k in range(ts.shape[0]):
         t = ts[k]
-        i = np.searchsorted(x, t, side="right") - 1
+        i = _count_below(x, t, True) - 1
         i = min(max(i, 0), m - 1)
         s = t - x[i]
         for j in range(34):
@@ -201,7 +214,7 @@ def riccati_rhs(tau, y, tf, x, c, Q, R_inv):
     P = y (36,) row-major, A and B2 from the PPoly of [x̂, û, A, B2] (scipy's evaluation order)."""
     t = tf - tau
     m, order = c.shape[1], c.shape[0] - 1
-    i = min(max(np.searchsorted(x, t, side="right") - 1, 0), m - 1)
+    i = min(max(_count_below(x, t, True) - 1, 0), m - 1)
     s = t - x[i]
     AB = np.empty(60)  # A (6×6) then B2 (6×4), row-major: columns 10:70 of the table
     for j in range(60):
@@ -255,7 +268,7 @@ def lqr_schedule_rows(ts, x, c, dense_ts, t_old, h, F_reversed, y_old, R_inv, tf
     RB = np.empty((4, 6))
     for k in range(n):
         tau = tf - ts[k]
-        seg = np.searchsorted(dense_ts, tau, side="left") - 1
+        seg = _count_below(dense_ts, tau, False) - 1
         seg = min(max(seg, 0), m - 1)
         r = (tau - t_old[seg]) / h[seg]
         for e in range(36):
@@ -288,7 +301,7 @@ def tabulated_schedule_rows(ts, x, c, t_grid, K_table):
     g = t_grid.shape[0]
     for k in range(n):
         t = min(max(ts[k], t_grid[0]), t_grid[g - 1])
-        i = np.searchsorted(t_grid, t, side="right") - 1
+        i = _count_below(t_grid, t, True) - 1
         i = min(max(i, 0), g - 2)
         w = (t - t_grid[i]) / (t_grid[i + 1] - t_grid[i])
         for a in range(4):
@@ -303,7 +316,7 @@ SCHEDULE_HEADER = 9  # kind (0 LQR, 1 tabulated), length, m, order + 1, columns,
 
 
 def pack_lqr_schedule(x, c, dense_ts, t_old, h, F_reversed, y_old, R_inv, tf) -> np.ndarray:
-    """The arguments of :func:`lqr_schedule_rows` after ``ts`` as one array for :func:`stage_schedule`."""
+    """The arguments of :func:`lqr_schedule_rows` after ``ts`` as one array for :func:`lqr_schedule`."""
     k, m, ncol = c.shape
     q, md, ny = F_reversed.shape
     parts = [x, c, dense_ts, t_old, h, F_reversed, y_old, R_inv]
@@ -313,7 +326,7 @@ def pack_lqr_schedule(x, c, dense_ts, t_old, h, F_reversed, y_old, R_inv, tf) ->
 
 
 def pack_tabulated_schedule(x, c, t_grid, K_table) -> np.ndarray:
-    """The arguments of :func:`tabulated_schedule_rows` after ``ts`` as one array for :func:`stage_schedule`."""
+    """The arguments of :func:`tabulated_schedule_rows` after ``ts`` as one array for :func:`tabulated_schedule`."""
     k, m, ncol = c.shape
     body = np.concatenate([np.ascontiguousarray(a, dtype=float).ravel() for a in (x, c, t_grid, K_table)])
     head = np.array([1, SCHEDULE_HEADER + body.size, m, k, ncol, len(t_grid), 0, 0, 0], dtype=float)
@@ -321,35 +334,65 @@ def pack_tabulated_schedule(x, c, t_grid, K_table) -> np.ndarray:
 
 
 @njit(cache=True)
-def _schedule_rows(ts, D):
-    """(n, 34) rows at the times ts from the packed tables D (views, no copies)."""
+def _reference_table(D):
+    """The reference's PPoly (x, c) in the packed tables D (views, no copies), and where the gain's begin."""
     m, k, ncol = int(D[2]), int(D[3]), int(D[4])
     o = SCHEDULE_HEADER
     x = D[o:o + m + 1]
-    o += m + 1
-    c = D[o:o + k * m * ncol].reshape((k, m, ncol))
-    o += k * m * ncol
-    if D[0] == 0.0:
-        md, q, ny = int(D[5]), int(D[6]), int(D[7])
-        dense_ts = D[o:o + md + 1]
-        o += md + 1
-        t_old = D[o:o + md]
-        o += md
-        h = D[o:o + md]
-        o += md
-        F = D[o:o + q * md * ny].reshape((q, md, ny))
-        o += q * md * ny
-        y_old = D[o:o + md * ny].reshape((md, ny))
-        o += md * ny
-        R_inv = D[o:o + 16].reshape((4, 4))
-        return lqr_schedule_rows(ts, x, c, dense_ts, t_old, h, F, y_old, R_inv, D[8])
+    c = D[o + m + 1:o + m + 1 + k * m * ncol].reshape((k, m, ncol))
+    return x, c, o + m + 1 + k * m * ncol
+
+
+@njit(cache=True)
+def _copy_rows(rows, out):
+    for i in range(rows.shape[0]):
+        for j in range(rows.shape[1]):
+            out[i, j] = rows[i, j]
+
+
+@njit(cache=True)
+def _lqr_schedule(D, ts, out):
+    x, c, o = _reference_table(D)
+    md, q, ny = int(D[5]), int(D[6]), int(D[7])
+    dense_ts = D[o:o + md + 1]
+    o += md + 1
+    t_old = D[o:o + md]
+    o += md
+    h = D[o:o + md]
+    o += md
+    F = D[o:o + q * md * ny].reshape((q, md, ny))
+    o += q * md * ny
+    y_old = D[o:o + md * ny].reshape((md, ny))
+    o += md * ny
+    R_inv = D[o:o + 16].reshape((4, 4))
+    _copy_rows(lqr_schedule_rows(ts, x, c, dense_ts, t_old, h, F, y_old, R_inv, D[8]), out)
+
+
+@njit(cache=True)
+def _tabulated_schedule(D, ts, out):
+    x, c, o = _reference_table(D)
     g = int(D[5])
-    t_grid = D[o:o + g]
-    o += g
-    return tabulated_schedule_rows(ts, x, c, t_grid, D[o:o + g * 24].reshape((g, 4, 6)))
+    _copy_rows(tabulated_schedule_rows(ts, x, c, D[o:o + g], D[o + g:o + g + g * 24].reshape((g, 4, 6))), out)
 
 
-@cfunc(SCHEDULE, cache=True)
-def stage_schedule(n, times, data, out):
-    D = carray(data, (int(carray(data, (2,))[1]),))
-    carray(out, (n, 34))[:, :] = _schedule_rows(carray(times, (n,)), D)
+# The callbacks only wrap pointers and call compiled functions (numba caches those; a cfunc's own body
+# is what a first run compiles in every worker, so it stays small).
+def lqr_schedule(n, times, data, out):
+    _lqr_schedule(carray(data, (int(carray(data, (2,))[1]),)), carray(times, (n,)), carray(out, (n, 34)))
+
+
+def tabulated_schedule(n, times, data, out):
+    _tabulated_schedule(carray(data, (int(carray(data, (2,))[1]),)), carray(times, (n,)), carray(out, (n, 34)))
+
+
+_CALLBACKS = {"rhs": (STAGE_RHS, stage_rhs), "sensitivity_rhs": (STAGE_RHS, stage_sensitivity_rhs),
+              "lqr_schedule": (SCHEDULE, lqr_schedule), "tabulated_schedule": (SCHEDULE, tabulated_schedule)}
+
+
+@lru_cache(maxsize=None)
+def callback(name: str):
+    """The C callback ``name`` of :data:`_CALLBACKS`, compiled (or loaded from numba's cache) on first use,
+    not at import: a process compiles only what it runs (the client of a run, none of them; on an empty
+    cache all of them took 13 s at import)."""
+    signature, fn = _CALLBACKS[name]
+    return cfunc(signature, cache=True)(fn)
