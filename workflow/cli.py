@@ -234,14 +234,15 @@ def cmd_compile(args) -> int:
     from .config import ConfigError, RunConfig
     from .tasks import compile_kernels
 
+    start = time.perf_counter()
     try:
-        config = RunConfig.from_file(args.config)
+        config = RunConfig.from_file(args.config)  # builds the system: the Riccati solve's kernel compiles here
     except ConfigError as exc:
         print(f"sts-reach: configuration error: {exc}", file=sys.stderr)
         return 2
     import numba
 
-    seconds = compile_kernels(config)
+    seconds = {"configuration": round(time.perf_counter() - start, 3), **compile_kernels(config)}
     print(json.dumps({"system": config.description.name, "seconds": seconds,
                       "numba_cache_dir": numba.config.CACHE_DIR or "next to the package's sources"}, indent=2))
     return 0

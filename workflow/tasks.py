@@ -75,11 +75,10 @@ def compile_kernels(config: RunConfig) -> dict[str, float]:
     from sts_core.sensitivity import PARALLEL_MIN_BATCH
 
     threads = numba.get_num_threads()
-    start = time.perf_counter()
     d = config.description
     short = d.t_eval[:3]
     integ = config["integration"]
-    out = {"description": round(time.perf_counter() - start, 3)}
+    out = {}
     for label, n, k in (("one thread", 1, 1), ("all threads", PARALLEL_MIN_BATCH, threads)):
         numba.set_num_threads(k)
         begin = time.perf_counter()
