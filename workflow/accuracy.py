@@ -147,7 +147,7 @@ def accuracy_check(config: RunConfig, n_samples: int = 8, rtol: float = 1e-12, a
                                "what": "batched DOP853 with compiled kernels and step, the description's stacking, "
                                        "sts_core.overapprox"},
                  "reference_path": {"rtol": rtol, "atol": atol, "seconds": round(t_ref, 2),
-                                    "what": "scipy solve_ivp DOP853 on the lambdified model, complex-step S^y and "
+                                    "what": "scipy solve_ivp DOP853 on the model's NumPy closed forms, complex-step S^y and "
                                             "S^u, Proposition 1 written out"},
                  "vertices": {"fast": fast["vertices"], "reference": ref["vertices"]},
                  "width_floor": f"entries with width > {floor:g} x the component's largest width",

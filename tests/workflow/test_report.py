@@ -217,3 +217,25 @@ def test_given_claims_and_containment_are_reported_as_plain_json(groups, tmp_pat
     _check_png(tmp_path / "falsification.png")
     md = (tmp_path / "summary.md").read_text()
     assert "a \\| b" in md   # a pipe inside a cell does not break the table
+
+
+def test_figures_drawn_on_dask_workers_are_the_ones_drawn_here(tmp_path):
+    """`sts-reach run` draws its report's figures as tasks of its cluster (pickled figures, PNG bytes back):
+    the same files, byte for byte, as drawn in this process; the summary is the same but for its timing."""
+    from distributed import Client, LocalCluster
+
+    from workflow.executors import DaskExecutor
+
+    here, there = tmp_path / "here", tmp_path / "there"
+    write_report(_groups(), here, falsification=_falsification_object(), max_drawn=5)
+    with LocalCluster(n_workers=1, threads_per_worker=1, processes=True, host="127.0.0.1",
+                      dashboard_address=None) as cluster, Client(cluster) as client:
+        paths = write_report(_groups(), there, falsification=_falsification_object(), max_drawn=5,
+                             executor=DaskExecutor(client, show_progress=False))
+    pngs = sorted(p.name for p in paths if p.suffix == ".png")
+    assert pngs == sorted(p.name for p in here.glob("*.png")) and len(pngs) >= 6
+    for name in pngs:
+        assert (there / name).read_bytes() == (here / name).read_bytes(), name
+    a, b = (json.loads((d / "summary.json").read_text()) for d in (here, there))
+    a.pop("report_seconds"), b.pop("report_seconds")
+    assert a == b
