@@ -189,58 +189,59 @@ def _count_below(a, v, right):
 # PPoly (scipy's evaluate_poly1 order) and the LQR's dense table (lqr._DenseTable), then K = R⁻¹ B2ᵀ P
 # (eq:LQRgain) or the tabulated gain's linear interpolation.
 @njit(cache=True)
+def _ppoly_segment(x, t):
+    """The piece of a PPoly with breakpoints x (m+1,) that holds t (extrapolating), and t − its start."""
+    i = min(max(_count_below(x, t, True) - 1, 0), x.shape[0] - 2)
+    return i, t - x[i]
+
+
+@njit(cache=True)
+def _ppoly_value(c, i, s, col):
+    """Column ``col`` of a PPoly's piece i at the offset s, in scipy's evaluate_poly1 order (the same bits)."""
+    order = c.shape[0] - 1
+    res, z = 0.0, 1.0
+    for kp in range(order + 1):
+        res = res + c[order - kp, i, col] * z
+        if kp < order:
+            z *= s
+    return res
+
+
+@njit(cache=True)
 def _reference_rows(ts, x, c, out):
     """out[k, 0:10] = [x̂, û](ts[k]) and out[k, 34:58] = B2(ts[k]) (row-major) from the PPoly of
     [x̂, û, A, B2] (c (6, m, 70), breakpoints x (m+1,), extrapolating)."""
-    m, order = c.shape[1], c.shape[0] - 1
     for k in range(ts.shape[0]):
-        t = ts[k]
-        i = _count_below(x, t, True) - 1
-        i = min(max(i, 0), m - 1)
-        s = t - x[i]
+        i, s = _ppoly_segment(x, ts[k])
         for j in range(34):
             col, dest = (j, j) if j < 10 else (36 + j, 24 + j)  # [x̂, û] → 0:10, B2 (columns 46:70) → 34:58
-            res, z = 0.0, 1.0
-            for kp in range(order + 1):
-                res = res + c[order - kp, i, col] * z
-                if kp < order:
-                    z *= s
-            out[k, dest] = res
+            out[k, dest] = _ppoly_value(c, i, s, col)
+
+
+@njit(cache=True)
+def _matmul(A, B, out):
+    """out = A B for small matrices (loops: numba's @ calls BLAS)."""
+    for r in range(A.shape[0]):
+        for k in range(B.shape[1]):
+            acc = 0.0
+            for q in range(A.shape[1]):
+                acc += A[r, q] * B[q, k]
+            out[r, k] = acc
 
 
 @njit(cache=True)
 def riccati_rhs(tau, y, tf, x, c, Q, R_inv):
     """dP/dτ = PA + AᵀP − P B2 R⁻¹ B2ᵀ P + Q at t = tf − τ (`eq:Ric` in reversed time), symmetrised;
     P = y (36,) row-major, A and B2 from the PPoly of [x̂, û, A, B2] (scipy's evaluation order)."""
-    t = tf - tau
-    m, order = c.shape[1], c.shape[0] - 1
-    i = min(max(_count_below(x, t, True) - 1, 0), m - 1)
-    s = t - x[i]
+    i, s = _ppoly_segment(x, tf - tau)
     AB = np.empty(60)  # A (6×6) then B2 (6×4), row-major: columns 10:70 of the table
     for j in range(60):
-        res, z = 0.0, 1.0
-        for kp in range(order + 1):
-            res = res + c[order - kp, i, 10 + j] * z
-            if kp < order:
-                z *= s
-        AB[j] = res
+        AB[j] = _ppoly_value(c, i, s, 10 + j)
     P = y.reshape(6, 6)
     A = AB[:36].reshape(6, 6)
-    B2 = AB[36:].reshape(6, 4)
-    PB = np.zeros((6, 4))
-    for r in range(6):
-        for k in range(4):
-            acc = 0.0
-            for q in range(6):
-                acc += P[r, q] * B2[q, k]
-            PB[r, k] = acc
-    PBR = np.zeros((6, 4))
-    for r in range(6):
-        for k in range(4):
-            acc = 0.0
-            for q in range(4):
-                acc += PB[r, q] * R_inv[q, k]
-            PBR[r, k] = acc
+    PB, PBR = np.empty((6, 4)), np.empty((6, 4))
+    _matmul(P, AB[36:].reshape(6, 4), PB)
+    _matmul(PB, R_inv, PBR)
     dP = np.empty((6, 6))
     for r in range(6):
         for k in range(6):
