@@ -20,8 +20,8 @@ A system that gives its batch right-hand sides as C callbacks (``compiled_stages
 :data:`STAGE_RHS`) has every stage of a step, the new state and the error norms computed in one
 compiled call, threaded over blocks of samples; with its schedule as a C callback too
 (``compiled_schedule``, :data:`SCHEDULE`) the step-size control of a one-thread integration (a task
-on a worker) runs compiled as well, and nothing of the integration is left in Python. The operations and their order are those of the stage-by-stage
-step, so the results are the same bits.
+on a worker) runs compiled as well, and nothing of the integration is left in Python. The operations
+and their order are those of the stage-by-stage step, so the results are the same bits.
 """
 
 from __future__ import annotations
@@ -159,7 +159,7 @@ def _attempt_serial(rhs, Y, K, P, table, a, b, n_s, h, e5, e3, use_e3, rtol, ato
 # row_width)``: ``schedule`` a numba ``cfunc`` of SCHEDULE (number of times; the times; ``data``, the
 # system's tables packed as one float64 array; the output rows (n, row_width)), the rows those of
 # ``stage_schedule``, has its whole integration run compiled (:func:`_integrate_compiled`): the loop below,
-# step for step, without ~85 µs of Python per step (a 50-sample chunk takes ~1100 steps).
+# step for step, without ~70 µs of Python per step (a 50-sample chunk takes ~1100 steps).
 SCHEDULE = types.void(types.int64, types.CPointer(types.float64), types.CPointer(types.float64),
                       types.CPointer(types.float64))
 
@@ -252,26 +252,20 @@ def _integrate_compiled(rhs, schedule, sched_data, row_width, Ya, pa, t_eval, a,
                 if not keep[r]:
                     status[active[r]] = 2  # Status.STEP_SIZE_COLLAPSE
             h = h_step
-        # the samples kept, in order, in place
+        # the samples kept, in order (states and parameters in place, the stages into a smaller array)
         m_new = 0
+        K_kept = np.empty((n_s + 1, int(keep.sum()), width))
         for r in range(m):
             if keep[r]:
                 active[m_new] = active[r]
                 for c in range(width):
                     Ya[m_new, c] = Ya[r, c]
+                    for k in range(n_s + 1):
+                        K_kept[k, m_new, c] = Ka[k, r, c]
                 for c in range(pa.shape[1]):
                     pa[m_new, c] = pa[r, c]
-                for k in range(n_s + 1):
-                    for c in range(width):
-                        Ka[k, m_new, c] = Ka[k, r, c]
                 m_new += 1
-        active, Ya, pa = active[:m_new], Ya[:m_new], pa[:m_new]
-        K_kept = np.empty((n_s + 1, m_new, width))
-        for k in range(n_s + 1):
-            for r in range(m_new):
-                for c in range(width):
-                    K_kept[k, r, c] = Ka[k, r, c]
-        Ka = K_kept
+        active, Ya, pa, Ka = active[:m_new], Ya[:m_new], pa[:m_new], K_kept
         Yi = np.empty((m_new, width))
         Y_new = np.empty((m_new, width))
         err = np.empty(m_new)
@@ -307,6 +301,13 @@ def _stage(system, sched, Y, p, n_x, n_p, sensitivities):
     value, jx, jp = system.rhs_and_jacobians(sched, Y[:, :n_x], p)
     S = Y[:, n_x:].reshape(-1, n_x, n_p)
     return np.concatenate([value, (jx @ S + jp).reshape(len(Y), -1)], axis=1)
+
+
+def _solution(t_eval, out, n_x, n_p, sensitivities, status, n_steps, n_rejected, n_rhs) -> Solution:
+    """x and S_x from the stacked outputs; a failed sample keeps the outputs it reached before failing
+    (the rest stay NaN)."""
+    S_x = out[..., n_x:].reshape(len(out), t_eval.size, n_x, n_p) if sensitivities else None
+    return Solution(t_eval, out[..., :n_x], S_x, status, n_steps, n_rejected, n_rhs)
 
 
 def integrate(
@@ -371,9 +372,7 @@ def integrate(
                                      np.ascontiguousarray(data, dtype=float), int(row_width), Ya, pa, t_eval, a_rows,
                                      tab.b, stage_times, tab.e5, e3, tab.e3 is not None, n_s, exponent, rtol, atol, h,
                                      h_min, int(max_steps), out, status)
-        x = out[..., :n_x]
-        S_x = out[..., n_x:].reshape(n, t_eval.size, n_x, n_p) if sensitivities else None
-        return Solution(t_eval, x, S_x, status, *(int(c) for c in counts))
+        return _solution(t_eval, out, n_x, n_p, sensitivities, status, *(int(c) for c in counts))
     n_steps = n_rejected = n_rhs = 0
     have_k1 = False
     i_next = 1
@@ -438,7 +437,4 @@ def integrate(
             status[active[~keep]] = Status.STEP_SIZE_COLLAPSE
             h = h_step
         active, Ya, pa, Ka = active[keep], Ya[keep], pa[keep], np.ascontiguousarray(Ka[:, keep])
-    # A failed sample keeps the outputs it reached before failing; the rest stay NaN.
-    x = out[..., :n_x]
-    S_x = out[..., n_x:].reshape(n, t_eval.size, n_x, n_p) if sensitivities else None
-    return Solution(t_eval, x, S_x, status, n_steps, n_rejected, n_rhs)
+    return _solution(t_eval, out, n_x, n_p, sensitivities, status, n_steps, n_rejected, n_rhs)
