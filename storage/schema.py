@@ -13,7 +13,8 @@ from dataclasses import dataclass, field
 from sts_core.description import SYMBOLS, ProblemDescription
 from sts_core.sensitivity import Status
 
-SCHEMA_VERSION = 4  # 2: chunk file sizes; 3: P_s i.i.d. uniform, refinement; 4: any system, completion subgroup
+SCHEMA_VERSION = 5  # 2: chunk file sizes; 3: P_s i.i.d. uniform, refinement; 4: any system, completion subgroup;
+                    # 5: the sampled bounds of each chunk of P_b, written with it
 
 GROUPS = ("reference", "samples", "validation", "corners", "bounds", "convergence", "falsified", "guaranteed")
 SAMPLE_GROUPS = ("samples", "validation", "corners")
@@ -72,6 +73,10 @@ class Schema:
             "x": simulated["x"],
             "S_x": (("sample", "time", "state", "param"), per_p["state"], "state sensitivity S^x(t; p) (eq:sensitivity system)"),
             "status": status,
+            **{f"S_{sym}_chunk_{side}": (("chunk", "time", dim, "param"), per_p[dim],
+                                         f"sampled {side} bound of S^{sym} over the chunk's successful samples "
+                                         "(eq:SamplingApproach; NaN where none succeeded)")
+               for sym, dim in SYMBOLS for side in ("lower", "upper")},
         }
         v["validation"] = {"p": (("sample", "param"), units["param"],
                                  "validation parameters P_s (i.i.d. uniform over the box: the holdout set)"), **simulated}

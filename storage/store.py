@@ -7,7 +7,8 @@ Every Zarr call of the project is in this package. Rules it keeps:
 - a chunk counts as done only through its completion record, written after its data (Zarr
   omits chunks that hold only the fill value, so files say nothing about completeness);
 - sample chunks of every array are aligned with the task chunks, so concurrent writers never share
-  a Zarr chunk; the completion record has one Zarr chunk per task chunk.
+  a Zarr chunk; a per-chunk array (first dimension ``chunk``) and the completion record have one
+  Zarr chunk per task chunk.
 """
 
 from __future__ import annotations
@@ -160,7 +161,8 @@ class Store:
                           variables: dict[str, tuple[int, ...]]) -> None:
         """Create the template of a sample group (metadata, ``p``, coordinates) before any compute.
 
-        ``variables`` maps each chunked variable to its shape after the sample axis. If the group
+        ``variables`` maps each chunked variable to its shape after its first axis: ``sample``, or
+        ``chunk`` for a summary of each task chunk (one row per chunk, written with it). If the group
         exists, its ``p`` must equal the given one exactly (it is a function of the configuration).
         """
         n = len(p)
@@ -172,14 +174,16 @@ class Store:
             return
         data = {"p": p}
         for name, shape in variables.items():
-            data[name] = da.full((n,) + shape, np.nan, chunks=(chunk_size,) + shape)
+            per_chunk = schema.variables[group][name][0][0] == "chunk"
+            rows, size = (n_chunks, 1) if per_chunk else (n, chunk_size)
+            data[name] = da.full((rows,) + shape, np.nan, chunks=(size,) + shape)
         data["status"] = da.full((n,), -1, chunks=chunk_size, dtype="i1")
         arrays = sorted([*variables, "status"])
         ds = make_dataset(schema, group, data, time)
         ds.attrs.update({"chunk_size": chunk_size, "n_chunks": n_chunks, "n_samples": n})
-        for name in ds.data_vars:  # every array chunked exactly like the tasks along `sample`, whole otherwise
-            if ds[name].dims[0] == "sample":
-                ds[name].encoding["chunks"] = (chunk_size,) + ds[name].shape[1:]
+        for name in ds.data_vars:  # every array chunked exactly like the tasks along `sample` (or `chunk`), whole otherwise
+            if ds[name].dims[0] in ("sample", "chunk"):
+                ds[name].encoding["chunks"] = ((chunk_size if ds[name].dims[0] == "sample" else 1),) + ds[name].shape[1:]
         ds["status"].encoding["fill_value"] = -1
         record = make_dataset(schema, COMPLETION, {
             "chunk_complete": da.zeros((n_chunks,), chunks=1, dtype="i1"),
@@ -204,8 +208,11 @@ class Store:
         each array's chunk file, and the flag."""
         _hold_before_chunk_hook(group, chunk)
         region = self.chunk_slice(group, chunk)
-        part = xr.Dataset({name: (_dims(self.path / group / name), values) for name, values in data.items()})
-        part.to_zarr(self.path, group=group, region={"sample": region}, **_ZARR)
+        dims = {name: _dims(self.path / group / name) for name in data}
+        part = xr.Dataset({name: (dims[name], values[None] if dims[name][0] == "chunk" else values)
+                           for name, values in data.items()})
+        part.to_zarr(self.path, group=group, region={d: (region if d == "sample" else slice(chunk, chunk + 1))
+                                                      for d in ("sample", "chunk") if d in part.dims}, **_ZARR)
         g = zarr.open_group(self.path / group / COMPLETION, mode="r+")
         g["chunk_nbytes"][chunk] = self._chunk_file_sizes(group, [chunk])[0]
         _after_chunk_data_hook(self, group, chunk)
@@ -228,7 +235,7 @@ class Store:
         return sizes
 
     def read_region(self, group: str, name: str, region: slice) -> np.ndarray:
-        """``group/name`` over a sample region, read with Zarr directly.
+        """``group/name`` over a sample region (or, for a per-chunk array, a chunk region), read with Zarr directly.
 
         No dask here: inside a ``distributed`` worker a dask read would be sent to the cluster, and
         the waiting task secedes from the worker's thread pool, so the worker starts another task

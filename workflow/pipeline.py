@@ -32,7 +32,7 @@ from .config import RunConfig
 from .tasks import check_chunk, falsification_start, run_chunk, simulate_vertices, stacked_sensitivities
 
 VERTEX_CHUNK = 256
-BOUNDS_WINDOW = 64  # sample chunks per graph of the sampled bounds
+BOUNDS_WINDOW = 64  # sample chunks of stored bounds read at a time
 
 
 def package_version() -> str:
@@ -79,8 +79,9 @@ def prepare_store(config: RunConfig, store: Store) -> None:
             "p_hat": d.box.nominal, "p_lower": d.box.lower, "p_upper": d.box.upper}, t),
             attrs={"problem": json.dumps(d.describe())})
     T, n = len(t), d.sizes
+    per_chunk = {f"S_{sym}_chunk_{side}": (T, n[dim], n["param"]) for sym, dim in SYMBOLS for side in ("lower", "upper")}
     store.init_sample_group(schema, "samples", latin_hypercube(d.box, s["samples"], s["seed"]), t, s["chunk_size"],
-                            {"x": (T, n["state"]), "S_x": (T, n["state"], n["param"])})
+                            {"x": (T, n["state"]), "S_x": (T, n["state"], n["param"]), **per_chunk})
     sim = {"x": (T, n["state"]), "y": (T, n["output"]), "u": (T, n["input"])}
     if s["validation_samples"]:
         store.init_sample_group(schema, "validation",
@@ -132,39 +133,43 @@ def sample_count_edges(n: int) -> list[int]:
 def sampled_sensitivity_bounds(config: RunConfig, store: Store, executor, edges: list[int] | None = None
                                ) -> tuple[list[dict], int]:
     """Sampled bounds of S^x, S^y and S^u (`eq:SamplingApproach`) over the first N samples of P_b for
-    every N in ``edges`` (default: all of them), reduced on the cluster out of core, window by window
-    of BOUNDS_WINDOW sample chunks: each window's graph has a fixed size, so the client's (and the
-    scheduler's) memory does not grow with the number of samples. Nested sets share every window."""
+    every N in ``edges`` (default: all of them). The whole chunks of each nested set combine the bounds
+    their integration tasks stored (:func:`~workflow.tasks.chunk_bounds`), BOUNDS_WINDOW chunks at a
+    time, so memory does not grow with the number of samples; a part of a chunk (an N that is not a
+    multiple of the chunk size) is reduced from its stored sensitivities on the cluster. Min and max
+    are exact: any grouping gives the same bits."""
     store.open_complete("samples")  # refuses an incomplete group
     status = store.read_region("samples", "status", slice(None))
     edges = edges or [len(status)]
-    step = BOUNDS_WINDOW * int(store.group_attrs("samples")["chunk_size"])
-    windows: list[tuple[int, int]] = []  # (start, stop): no window crosses an edge or exceeds `step` samples
+    size = int(store.group_attrs("samples")["chunk_size"])
+    parts: list[tuple[int, dict]] = []  # (end of the samples it covers, {sym: (lower, upper)})
+    pieces: list[tuple[int, int]] = []  # parts of a chunk, reduced from S_x
     begin = 0
     for end in edges:
-        windows += [(start, min(start + step, end)) for start in range(begin, end, step)]
+        first = -(-begin // size)  # the whole chunks within [begin, end) (the group's last one may be short)
+        last = -(-end // size) if end == len(status) else end // size
+        if first >= last:
+            pieces.append((begin, end))
+        else:
+            pieces += [w for w in ((begin, first * size), (last * size, end)) if w[0] < w[1]]
+            for c in range(first, last, BOUNDS_WINDOW):
+                rows = slice(c, min(c + BOUNDS_WINDOW, last))
+                parts.append((min(rows.stop * size, end), {sym: tuple(
+                    reduce(store.read_region("samples", f"S_{sym}_chunk_{side}", rows), axis=0)
+                    for side, reduce in (("lower", np.fmin.reduce), ("upper", np.fmax.reduce))) for sym, _ in SYMBOLS}))
         begin = end
-    # Windows go to the cluster together, at most `step` samples per graph: the small windows of the first
-    # edges (50, 100, 200, ...) make one graph, not one each (each compute costs ~0.3 s of scheduling)
-    parts: list[list] = []
-    ends: list[int] = []
-    group: list[tuple[int, int]] = []
-    for k, window in enumerate(windows):
-        group.append(window)
-        if k + 1 == len(windows) or windows[k + 1][1] - group[0][0] > step:
-            lazies = [lazy_sensitivities(config, store, slice(*w)) for w in group]
-            flat = executor.compute(*[b for lazy in lazies for S in lazy for b in sampled_bounds(S, "sample", check=False)])
-            n_b = 2 * len(SYMBOLS)
-            parts += [list(flat[n_b * j:n_b * (j + 1)]) for j in range(len(group))]
-            ends += [w[1] for w in group]
-            group = []
+    if pieces:  # one graph for all of them (each compute costs ~0.3 s of scheduling)
+        lazies = [lazy_sensitivities(config, store, slice(*w)) for w in pieces]
+        flat = executor.compute(*[b for lazy in lazies for S in lazy for b in sampled_bounds(S, "sample", check=False)])
+        n_b = 2 * len(SYMBOLS)
+        parts += [(w[1], {sym: (flat[n_b * j + 2 * k], flat[n_b * j + 2 * k + 1]) for k, (sym, _) in enumerate(SYMBOLS)})
+                  for j, w in enumerate(pieces)]
     n_failed = int(np.sum(status != 0))
     out = []
     for end in edges:
-        use = [p for p, e in zip(parts, ends) if e <= end]
+        use = [b for e, b in parts if e <= end]
         last = end == edges[-1]
-        out.append({sym: combine_bounds(((p[2 * k], p[2 * k + 1]) for p in use), check=last)
-                    for k, (sym, _) in enumerate(SYMBOLS)})
+        out.append({sym: combine_bounds((b[sym] for b in use), check=last) for sym, _ in SYMBOLS})
     return out, n_failed
 
 

@@ -14,6 +14,7 @@ from functools import lru_cache
 import numpy as np
 
 from sts_core import integrate
+from sts_core.bounds import sampled_bounds
 from storage.store import Store
 
 from .config import RunConfig
@@ -58,11 +59,25 @@ def run_chunk(store_path: str, config_json: str, group: str, chunk: int, threads
     data = {"x": sol.x, "status": sol.status.astype("i1")}
     if group == "samples":
         data["S_x"] = sol.S_x
+        data.update(chunk_bounds(config, sol.x, sol.S_x, p, sol.status))
     else:
         data["y"], data["u"] = outputs_and_inputs(config, sol.x, p)
     store.write_chunk(group, chunk, data)
     return {"group": group, "chunk": chunk, "samples": len(p), "failed": int(np.sum(sol.status != 0)),
             "steps": sol.n_steps, "rhs": sol.n_rhs, "started": started, "seconds": time.perf_counter() - start}
+
+
+def chunk_bounds(config: RunConfig, x: np.ndarray, S_x: np.ndarray, p: np.ndarray, status: np.ndarray
+                 ) -> dict[str, np.ndarray]:
+    """The sampled bounds of S^x, S^y and S^u (`eq:SamplingApproach`) over one chunk's successful samples,
+    stored with the chunk ("S_x_chunk_lower", ...): the bounds over any set of whole chunks are their
+    elementwise min and max, with no sensitivity read back (the 100,000-sample store holds 20 GB of S_x)."""
+    d = config.description
+    S = d.stacked_sensitivities(x, S_x, p)
+    S[status != 0] = np.nan
+    lower, upper = sampled_bounds(S, axis=0, check=False)
+    return {f"S_{sym}_chunk_{side}": b[:, sl] for sym, sl in d.slices.items()
+            for side, b in (("lower", lower), ("upper", upper))}
 
 
 def compile_kernels(config: RunConfig) -> dict[str, float]:

@@ -42,3 +42,45 @@ def test_failed_sample_is_recorded_and_excluded(tmp_path, monkeypatch):
     np.testing.assert_array_equal(bounds.S_x_lower.values, ok.min(axis=0))
     np.testing.assert_array_equal(bounds.S_x_upper.values, ok.max(axis=0))
     assert bounds.attrs["failed_samples"] == 1
+
+
+def test_nested_sampled_bounds_from_stored_chunk_bounds_equal_those_of_the_stored_sensitivities(tmp_path, monkeypatch):
+    """The convergence study's nested sets (N = 50, 100, 130) over chunks of 40: whole chunks combine the
+    bounds their tasks stored, parts of chunks are reduced from S_x, and each N's bounds are NumPy's min
+    and max over the stored S^x, S^y and S^u of its successful samples, bit for bit. One failed sample
+    in the first chunk, and a last chunk in which every sample failed (its stored bounds are NaN)."""
+    from sts_core import latin_hypercube
+    from workflow.pipeline import open_store, sampled_sensitivity_bounds
+
+    config = RunConfig.from_dict({"sampling": {"samples": 130, "chunk_size": 40, "validation_samples": 0,
+                                               "corners": False}, "falsification": {"enabled": False}})
+    P = latin_hypercube(config.box, 130, config["sampling"]["seed"])
+    bad = {3, *range(120, 130)}
+    real = tasks.simulate
+
+    def failing(cfg, p, sensitivities):
+        sol = real(cfg, p, sensitivities)
+        for k, row in enumerate(p if sensitivities else []):
+            if int(np.flatnonzero(np.all(P == row, axis=1))[0]) in bad:
+                sol.status[k] = Status.STEP_SIZE_COLLAPSE
+                sol.x[k, 100:] = np.nan
+                sol.S_x[k, 100:] = np.nan
+        return sol
+
+    monkeypatch.setattr(tasks, "simulate", failing)
+    with pytest.warns(RuntimeWarning, match="11 sample\\(s\\) of P_b failed"):
+        run_analysis(config, tmp_path / "s.zarr", SerialExecutor(), log=lambda m: None)
+    samples = xr.open_zarr(tmp_path / "s.zarr", group="samples", consolidated=False)
+    assert np.all(np.isnan(samples.S_x_chunk_lower.values[3])) and np.all(np.isfinite(samples.S_x_chunk_lower.values[:3]))
+
+    d = config.description
+    x, S_x, status = samples.x.values, samples.S_x.values, samples.status.values
+    nested, n_failed = sampled_sensitivity_bounds(config, open_store(config, tmp_path / "s.zarr"), SerialExecutor(),
+                                                  [50, 100, 130])
+    assert n_failed == 11
+    for N, bounds in zip([50, 100, 130], nested):
+        ok = status[:N] == 0
+        S = d.stacked_sensitivities(x[:N][ok], S_x[:N][ok], P[:N][ok])
+        for sym, sl in d.slices.items():
+            np.testing.assert_array_equal(bounds[sym][0], S[:, :, sl].min(axis=0), err_msg=f"N = {N}, S^{sym} lower")
+            np.testing.assert_array_equal(bounds[sym][1], S[:, :, sl].max(axis=0), err_msg=f"N = {N}, S^{sym} upper")
