@@ -180,7 +180,8 @@ def refine(S_lower: np.ndarray, S_upper: np.ndarray, box_lower: np.ndarray, box_
            check_holdout: Callable[[np.ndarray, np.ndarray], Found] | None = None, max_rounds: int = 8,
            starts: int = 4, n_segment: int = 4, max_points: int = 2048, rtol: float = 0.0, atol: float = 0.0,
            log: Callable[[str], None] | None = None,
-           together: Callable[[Sequence[Callable[[], object]]], list] | None = None) -> Refinement:
+           together: Callable[[Sequence[Callable[[], object]]], list] | None = None,
+           oa: OverApproximation | None = None) -> Refinement:
     """The loop of the module docstring, from sampled bounds S_lower/S_upper (T, n_out, n_p).
 
     ``evaluate(vertices)`` → values (m, T, n_out) (Proposition 1's vertex simulations);
@@ -191,7 +192,8 @@ def refine(S_lower: np.ndarray, S_upper: np.ndarray, box_lower: np.ndarray, box_
     ``fallback_starts(round, k)``; ``check_holdout(lower, upper)`` → the holdout set's witnesses.
     ``rtol``/``atol``: the containment tolerance of :func:`sts_core.validation.tolerance`.
     ``together(thunks)`` → their results in order: runs a round's searches and segment sensitivities,
-    which are independent, at once (e.g. on one cluster); by default one after the other.
+    which are independent, at once (e.g. on one cluster); by default one after the other. ``oa``:
+    Proposition 1 of S_lower/S_upper when the caller has it already.
     """
     t_start = time.perf_counter()
     say = log or (lambda _m: None)
@@ -199,7 +201,7 @@ def refine(S_lower: np.ndarray, S_upper: np.ndarray, box_lower: np.ndarray, box_
     lo, up = np.asarray(box_lower, dtype=float), np.asarray(box_upper, dtype=float)
     L, U = np.array(S_lower, dtype=float), np.array(S_upper, dtype=float)
     n_p = L.shape[2]
-    oa = over_approximate(L, U, lo, up, evaluate)
+    oa = oa if oa is not None else over_approximate(L, U, lo, up, evaluate)
     hull: tuple[np.ndarray, np.ndarray] | None = None
     ev_P: list[np.ndarray] = []
     ev_V: list[np.ndarray] = []
