@@ -375,5 +375,15 @@ def main(argv: list[str] | None = None) -> int:
         return 2
 
 
+def console() -> None:
+    """The ``sts-reach`` command: :func:`main`, then the process ends at once with its exit status. By then
+    the cluster is closed and every file written; the interpreter's teardown would only free memory and
+    join idle threads (0.6 s after a run)."""
+    status = main()
+    sys.stdout.flush()
+    sys.stderr.flush()
+    os._exit(status)
+
+
 if __name__ == "__main__":
-    sys.exit(main())
+    console()
