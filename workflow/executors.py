@@ -43,6 +43,9 @@ class SerialExecutor:
         """Each thunk's result, in order; here one after the other."""
         return [thunk() for thunk in thunks]
 
+    def warm_up(self, fn: Callable, *args) -> None:
+        """Nothing: this process runs every task (see :meth:`DaskExecutor.warm_up`)."""
+
     def submit(self, fn: Callable, *args) -> Any:
         """fn(*args) as a handle for :meth:`result`; here computed at once."""
         return fn(*args, threads=self.threads)
@@ -72,6 +75,7 @@ class DaskExecutor:
         self.client = client
         self.retries = retries
         self.show_progress = show_progress
+        self._warming: list = []  # warm-up futures, held so that the scheduler keeps their tasks
 
     @property
     def threads(self) -> int:
@@ -105,6 +109,14 @@ class DaskExecutor:
             return [thunk() for thunk in thunks]
         with ThreadPoolExecutor(len(thunks), thread_name_prefix="sts-reach-together") as pool:
             return list(pool.map(lambda thunk: thunk(), thunks))
+
+    def warm_up(self, fn: Callable, *args) -> None:
+        """fn(*args) once on every worker, now, not waited for: imports and per-process caches made while
+        this process prepares the next phase. A failure here is not reported (the real tasks report it)."""
+        self._warming = [f for f in self._warming if not f.done()]
+        for worker in self.client.scheduler_info()["workers"]:
+            self._warming.append(self.client.submit(fn, *args, workers=[worker], allow_other_workers=False,
+                                                    pure=False, key=f"warm-up-{fn.__name__}-{uuid.uuid4().hex}"))
 
     def submit(self, fn: Callable, *args) -> Any:
         """fn(*args) as one task on the cluster, running while this process goes on; :meth:`result` waits."""
