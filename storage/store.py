@@ -94,6 +94,14 @@ def write_group(path: str | Path, group: str, ds: xr.Dataset, attrs: dict | None
     (path / tmp).rename(path / group)
 
 
+def open_group(path: str | Path, group: str) -> xr.Dataset | None:
+    """A stored group, lazy and read by Zarr when loaded (no dask graph: a small group or a block of a
+    large one loads in a few ms); None when the store lacks it."""
+    if not (Path(path) / group / "zarr.json").exists():
+        return None
+    return xr.open_zarr(path, group=group, consolidated=False, chunks=None)
+
+
 @dataclass(frozen=True)
 class Store:
     """A store at ``path`` bound to one configuration (its canonical JSON and hash)."""
@@ -184,6 +192,11 @@ class Store:
         for name in ds.data_vars:  # every array chunked exactly like the tasks along `sample` (or `chunk`), whole otherwise
             if ds[name].dims[0] in ("sample", "chunk"):
                 ds[name].encoding["chunks"] = ((chunk_size if ds[name].dims[0] == "sample" else 1),) + ds[name].shape[1:]
+            if ds[name].dtype.kind == "f" and name != "p":
+                # a checksum instead of Zstandard, which saves 4-5 % of a chunk of trajectories or sensitivities
+                # and costs ~2 ms per MB to write and ~1.5 to read, each time a phase reads them; the checksum
+                # costs ~0.3 ms per MB and makes a damaged chunk file fail to read (``verify``)
+                ds[name].encoding["compressors"] = [zarr.codecs.Crc32cCodec()]
         ds["status"].encoding["fill_value"] = -1
         record = make_dataset(schema, COMPLETION, {
             "chunk_complete": da.zeros((n_chunks,), chunks=1, dtype="i1"),

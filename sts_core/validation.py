@@ -92,7 +92,7 @@ def tolerance(lower: np.ndarray, upper: np.ndarray, rtol: float, atol: float) ->
 
 def excess(V: np.ndarray, lower: np.ndarray, upper: np.ndarray, tol: np.ndarray) -> np.ndarray:
     """How far each value lies beyond [r̲ − tol, r̄ + tol]: positive outside, NaN for a NaN value."""
-    return np.fmax(V - upper - tol, lower - tol - V)
+    return np.fmax(V - (upper + tol), (lower - tol) - V)  # the (T, n_out) sums once, not per sample
 
 
 def containment(V: np.ndarray, lower: np.ndarray, upper: np.ndarray, *, rtol: float = 0.0, atol: float = 0.0,
@@ -143,7 +143,7 @@ class ContainmentAccumulator:
         failed = ~np.all(np.isfinite(V), axis=(1, 2))
         idx = np.flatnonzero(~failed)
         self.failed.append(start + np.flatnonzero(failed))
-        Vv = V[idx]
+        Vv = V if len(idx) == len(V) else V[idx]
         if not len(idx):
             return
         self.k += len(idx)

@@ -22,14 +22,14 @@ import xarray as xr
 from sts_core import latin_hypercube, uniform_samples
 from sts_core.bounds import combine_bounds, sampled_bounds
 from sts_core.description import SYMBOLS
-from sts_core.overapprox import over_approximate
+from sts_core.overapprox import OverApproximation, over_approximate
 from sts_core.refinement import Found, holdout_bound, refine
 from sts_core.validation import Witnesses
 from storage.lock import RunLock
 from storage.store import Store, make_dataset
 
 from .config import RunConfig
-from .tasks import check_chunk, falsification_start, run_chunk, simulate_vertices, stacked_sensitivities
+from .tasks import check_chunk, falsification_start, run_chunk, simulate_vertices, stacked_sensitivities, warm_up_run
 
 VERTEX_CHUNK = 256
 BOUNDS_WINDOW = 64  # sample chunks of stored bounds read at a time
@@ -260,6 +260,7 @@ def integration_tasks(config: RunConfig, store: Store, record: RunRecord, log) -
 
 def _run_analysis(config: RunConfig, store: Store, executor, log) -> RunRecord:
     record = RunRecord()
+    executor.warm_up(warm_up_run, config.to_json())
     tasks = integration_tasks(config, store, record, log)
     start = time.perf_counter()
     record.task_summaries = executor.map(run_chunk, tasks, label="integrations")
@@ -292,6 +293,7 @@ def derived_groups(config: RunConfig, store: Store, executor, record: RunRecord,
 
     evaluate = vertex_evaluator(config, store, executor, record)
     checked: dict = {}  # (group, bounds digest) → what the check found, for this run's store
+    oa = None  # Proposition 1 of all of P_b's bounds, once
     if "bounds" in missing:
         start = time.perf_counter()
         S_lower, S_upper = stack_bounds(bounds)
@@ -308,9 +310,9 @@ def derived_groups(config: RunConfig, store: Store, executor, record: RunRecord,
         store.write_group("bounds", bounds_dataset(config, bounds, oa.lower, oa.upper, oa.d),
                           attrs={**attrs, "timings": json.dumps(record.timings)})
     if "convergence" in missing:
-        convergence_phase(config, store, executor, edges, nested, evaluate, record, log, checked)
+        oa = convergence_phase(config, store, executor, edges, nested, evaluate, record, log, checked, oa)
     if "falsified" in missing:
-        refinement_phase(config, store, executor, bounds, evaluate, record, log, checked)
+        refinement_phase(config, store, executor, bounds, evaluate, record, log, checked, oa)
     if "guaranteed" in missing:
         guaranteed_phase(config, store, bounds, record, log)
     return record
@@ -371,12 +373,16 @@ def check_groups(config: RunConfig, store: Store, executor, groups: list[str], b
 
 
 def convergence_phase(config: RunConfig, store: Store, executor, edges: list[int], nested: list[dict], evaluate,
-                      record: RunRecord, log, checked: dict | None = None) -> None:
+                      record: RunRecord, log, checked: dict | None = None, last: OverApproximation | None = None
+                      ) -> OverApproximation:
     """Proposition 1 from the first N samples of P_b for each N of ``edges``, and how many box corners
-    leave each: whether the sample count sufficed (the ``convergence`` group)."""
+    leave each: whether the sample count sufficed (the ``convergence`` group). ``last``: the one of all
+    samples, when computed already; returned."""
     start = time.perf_counter()
     pr = config.description
-    oas = [over_approximate(*stack_bounds(b), pr.box.lower, pr.box.upper, evaluate) for b in nested]
+    oas = [over_approximate(*stack_bounds(b), pr.box.lower, pr.box.upper, evaluate) for b in nested[:-1]]
+    oas.append(last if last is not None else over_approximate(*stack_bounds(nested[-1]), pr.box.lower, pr.box.upper,
+                                                              evaluate))
     data: dict[str, np.ndarray] = {}
     for sym, _, sl in systems(config):
         data[f"{sym}_lower"] = np.stack([oa.lower[:, sl] for oa in oas])
@@ -393,6 +399,7 @@ def convergence_phase(config: RunConfig, store: Store, executor, edges: list[int
     record.phase("convergence in N", start)
     log("convergence: N = " + ", ".join(str(e) for e in edges)
         + (", corners leaving: " + ", ".join(str(int(v)) for v in data["corners_leaving_any"]) if n_corners else ""))
+    return oas[-1]
 
 
 def _found_record(found: Found, t: np.ndarray, names: tuple[str, ...], top: int = 10) -> dict:
@@ -431,7 +438,7 @@ def holdout_of(config: RunConfig, store: Store, executor, lower: np.ndarray, upp
 
 
 def refinement_phase(config: RunConfig, store: Store, executor, bounds: dict, evaluate, record: RunRecord, log,
-                     checked: dict | None = None) -> None:
+                     checked: dict | None = None, oa: OverApproximation | None = None) -> None:
     """The counterexample-guided loop of :func:`sts_core.refinement.refine` on the stored trajectories
     (P_b and the corners; P_s as the holdout set), with the falsification searches and the witness
     segments as tasks, into the ``falsified`` group with a record of every round."""
@@ -465,7 +472,7 @@ def refinement_phase(config: RunConfig, store: Store, executor, bounds: dict, ev
                     check_holdout=check_holdout if store.has_group("validation") else None,
                     max_rounds=f["max_rounds"], starts=f["starts"], n_segment=f["segment_points"],
                     max_points=f["max_points"], rtol=tr["rtol"], atol=tr["atol"], log=log,
-                    together=executor.together)
+                    together=executor.together, oa=oa)
     t = pr.t_eval
     rec = {
         "converged": result.converged, "time": result.time, "holdout_fed": result.holdout_fed,

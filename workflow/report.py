@@ -30,6 +30,7 @@ import zarr
 from matplotlib.figure import Figure
 
 from sts_core.description import SYMBOLS, Components, ProblemDescription
+from storage.store import open_group
 
 from . import figures as F
 from . import summary as S
@@ -429,12 +430,6 @@ def write_report(groups: dict[str, xr.Dataset], out_dir: Path, *, claims: list[d
     return paths + [js, md]
 
 
-def _open(path: Path, group: str) -> xr.Dataset | None:
-    if not (path / group / "zarr.json").exists():
-        return None
-    return xr.open_zarr(path, group=group, consolidated=False)
-
-
 def report_from_store(store_path: str | Path, out_dir: Path, max_figure_samples: int = 2000,
                       config: "RunConfig | None" = None, executor=None) -> list[Path]:
     """The report of a finished store (a comparison store's: :func:`workflow.compare_report.comparison_report`).
@@ -454,9 +449,13 @@ def report_from_store(store_path: str | Path, out_dir: Path, max_figure_samples:
         return comparison_report(path, Path(out_dir))
     lazy = {g: ds for g in ("reference", "samples", "bounds", "validation", "corners", "convergence", "falsified",
                             "guaranteed")
-            if (ds := _open(path, g)) is not None}
+            if (ds := open_group(path, g)) is not None}
     if "bounds" not in lazy:
         raise FileNotFoundError(f"{path}: the analysis has not finished (no bounds group); run `sts-reach run`")
+    if executor is not None:
+        from .tasks import warm_up_drawing
+
+        executor.warm_up(warm_up_drawing, DPI)
     groups = {g: lazy[g].load() for g in ("reference", "bounds", "falsified") if g in lazy}
     bounds = groups["bounds"]
     final_name = S.final_name(groups)
@@ -471,6 +470,12 @@ def report_from_store(store_path: str | Path, out_dir: Path, max_figure_samples:
     contained = contained_final = None
     harder: dict = {}
     validation_counts = None
+    corners = None
+    if "corners" in lazy:  # the largest check (2^n_p corners), on a worker while this process goes on
+        from .tasks import group_containment
+
+        args = (str(path), "corners", targets, tol["rtol"], tol["atol"])
+        corners = executor.submit(group_containment, *args) if executor is not None else group_containment(*args)
     if "validation" in lazy:
         c = S.containment_of(lazy["validation"], targets, **tol)
         outside = c["bounds"].pop("outside_samples")
@@ -481,8 +486,8 @@ def report_from_store(store_path: str | Path, out_dir: Path, max_figure_samples:
         n = lazy["validation"].sizes["sample"]
         groups["validation"] = lazy["validation"].isel(sample=drawn_indices(n, outside, max_figure_samples)).load()
         validation_counts = (n, int((lazy["validation"]["status"] != 0).sum()))
-    if "corners" in lazy:
-        c = S.containment_of(lazy["corners"], targets, **tol)
+    if corners is not None:
+        c = executor.result(corners) if executor is not None else corners
         harder["corners_in_bounds"] = {k: v for k, v in c["bounds"].items() if k != "outside_samples"}
         if "falsified" in c:
             harder["corners_in_falsified"] = {k: v for k, v in c["falsified"].items() if k != "outside_samples"}

@@ -26,6 +26,26 @@ def load_config(config_json: str) -> RunConfig:
     return RunConfig.from_dict(json.loads(config_json))
 
 
+def warm_up_run(config_json: str) -> None:
+    """A worker's first cost of a run (imports, the configuration and its closed loop: for STS the Riccati
+    solve), paid while the client prepares the store."""
+    load_config(config_json)
+
+
+def warm_up_drawing(dpi: int) -> None:
+    """A worker's first cost of drawing (Matplotlib's import, fonts, the mathtext parser), paid while the
+    client reads the store for the report."""
+    import io
+
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
+
+    fig = Figure(figsize=(1, 1))
+    fig.subplots().set_title(r"$[\underline{r^x}(t), \overline{r^x}(t)]$")
+    FigureCanvasAgg(fig)
+    fig.savefig(io.BytesIO(), dpi=dpi, format="png")
+
+
 def limit_threads(n: int | None) -> None:
     """Numba threads per task: 1 inside a worker of a multi-worker cluster, all cores when serial."""
     import numba
@@ -211,6 +231,16 @@ def trajectory_hull(store_path: str, config_json: str, threads: int | None = 1) 
             lower = lo if lower is None else np.minimum(lower, lo)
             upper = up if upper is None else np.maximum(upper, up)
     return {f"{sym}_{side}": b[:, sl] for sym, _, sl in systems(config) for side, b in (("lower", lower), ("upper", upper))}
+
+
+def group_containment(store_path: str, group: str, bounds: dict, rtol: float, atol: float,
+                      threads: int | None = None) -> dict:
+    """:func:`workflow.summary.containment_of` of a stored group (the report's, as a task)."""
+    from storage.store import open_group
+
+    from .summary import containment_of
+
+    return containment_of(open_group(store_path, group), bounds, rtol=rtol, atol=atol)
 
 
 def render_png(figure: bytes, dpi: int, threads: int | None = None) -> bytes:

@@ -109,6 +109,20 @@ def test_the_summary_opens_with_the_verdict_and_the_holdout_bound(trusted):
     assert "## Convergence in the number of samples" in "\n".join(md)
 
 
+def test_the_runs_report_drawn_on_its_cluster_equals_sts_reach_report_in_one_process(trusted, tmp_path):
+    """`sts-reach run` writes its report on its cluster (figures drawn and the corners' containment computed
+    as tasks, the workers warmed up first); `sts-reach report` alone does everything in its process: the
+    same figures, byte for byte, and the same summary but for the report's own time."""
+    d, _ = trusted
+    sts_reach("report", "--store", str(d / "a.zarr"), "--out", str(tmp_path / "alone"))
+    a, b = (json.loads((r / "summary.json").read_text()) for r in (d / "report", tmp_path / "alone"))
+    assert a["corners_in_bounds"]["x"]["n_samples"] == 4096 and "x" in a["corners_in_falsified"]
+    a.pop("report_seconds"), b.pop("report_seconds")
+    assert a == b
+    for png in sorted((d / "report").glob("*.png")):
+        assert png.read_bytes() == (tmp_path / "alone" / png.name).read_bytes(), png.name
+
+
 def test_validation_set_is_iid_and_the_sample_set_a_hypercube(trusted):
     """A Latin hypercube puts exactly one of its M points in each of M equal strata of every parameter;
     i.i.d. uniform points almost never do (the holdout bound needs them i.i.d.)."""
