@@ -22,7 +22,7 @@ import json
 import pickle
 import time as _time
 from pathlib import Path
-from typing import Any, Mapping
+from typing import Any, Callable, Mapping
 
 import numpy as np
 import xarray as xr
@@ -283,7 +283,8 @@ def write_report(groups: dict[str, xr.Dataset], out_dir: Path, *, claims: list[d
                  validation_counts: tuple[int, int] | None = None, verdict: list[str] | None = None,
                  description: ProblemDescription | None = None, tolerance: Mapping[str, float] | None = None,
                  trust: dict | None = None, convergence: dict | None = None, guaranteed: dict | None = None,
-                 harder: dict | None = None, extra: dict | None = None, executor=None) -> list[Path]:
+                 harder: dict | Callable[[], dict] | None = None, extra: dict | None = None,
+                 executor=None) -> list[Path]:
     """Write every figure (PNG), ``summary.json`` and ``summary.md`` into ``out_dir``; return the paths.
 
     ``groups``: group name → xarray Dataset as stored ("reference", "bounds", "validation"; optionally
@@ -298,7 +299,8 @@ def write_report(groups: dict[str, xr.Dataset], out_dir: Path, *, claims: list[d
     "auto". ``validation_counts``: (samples, failed) of the whole validation set when
     ``groups["validation"]`` holds only a subset of it for the figures (then ``containment`` must be
     given, computed over the whole set). ``trust``, ``convergence``, ``guaranteed``, ``harder``: the
-    store's sections (:mod:`workflow.summary`), written to both summaries; ``extra``: further
+    store's sections (:mod:`workflow.summary`), written to both summaries (``harder`` may be a function
+    that returns it, called once the figures are drawing); ``extra``: further
     summary.json keys. ``executor`` (:mod:`workflow.executors`): draw the PNGs as its tasks.
     """
     t_start = _time.perf_counter()
@@ -414,6 +416,7 @@ def write_report(groups: dict[str, xr.Dataset], out_dir: Path, *, claims: list[d
         summary["trust"] = trust
     summary.update({"convergence": convergence, "guaranteed": guaranteed})
     summary.update(extra or {})
+    harder = harder() if callable(harder) else harder
     summary.update(harder or {})
     drawing.finish()
     summary["report_seconds"] = round(_time.perf_counter() - t_start, 3)
@@ -486,13 +489,16 @@ def report_from_store(store_path: str | Path, out_dir: Path, max_figure_samples:
         n = lazy["validation"].sizes["sample"]
         groups["validation"] = lazy["validation"].isel(sample=drawn_indices(n, outside, max_figure_samples)).load()
         validation_counts = (n, int((lazy["validation"]["status"] != 0).sum()))
-    if corners is not None:
-        c = executor.result(corners) if executor is not None else corners
-        harder["corners_in_bounds"] = {k: v for k, v in c["bounds"].items() if k != "outside_samples"}
-        if "falsified" in c:
-            harder["corners_in_falsified"] = {k: v for k, v in c["falsified"].items() if k != "outside_samples"}
-    harder = {k: harder[k] for k in ("corners_in_bounds", "corners_in_falsified", "validation_in_falsified")
-              if k in harder}
+
+    def harder_sections() -> dict:  # called by write_report once the figures are drawing: the corners' task runs meanwhile
+        if corners is not None:
+            c = executor.result(corners) if executor is not None else corners
+            harder["corners_in_bounds"] = {k: v for k, v in c["bounds"].items() if k != "outside_samples"}
+            if "falsified" in c:
+                harder["corners_in_falsified"] = {k: v for k, v in c["falsified"].items() if k != "outside_samples"}
+        return {k: harder[k] for k in ("corners_in_bounds", "corners_in_falsified", "validation_in_falsified")
+                if k in harder}
+
     record = json.loads(groups["falsified"].attrs["record"]) if "falsified" in groups else None
     known = {name: int(lazy[g].sizes["sample"]) for g, name in (("samples", "P_b"), ("validation", "P_s"),
                                                                 ("corners", "corners")) if g in lazy}
@@ -510,4 +516,4 @@ def report_from_store(store_path: str | Path, out_dir: Path, max_figure_samples:
     return write_report(groups, Path(out_dir), claims=rows, containment=contained, falsification=record,
                         timings=timings, validation_counts=validation_counts, verdict=S.verdict_lines(trust),
                         description=description, tolerance=tol, trust=trust, convergence=conv, guaranteed=sound,
-                        harder=harder, extra=extra, executor=executor)
+                        harder=harder_sections, extra=extra, executor=executor)
