@@ -14,6 +14,7 @@ from dataclasses import dataclass
 from typing import Any, Sequence
 
 import numpy as np
+from numba import njit
 
 
 @dataclass(frozen=True, eq=False)
@@ -243,20 +244,37 @@ def witnesses(V: np.ndarray, lower: np.ndarray, upper: np.ndarray, *, rtol: floa
         raise ValueError(f"witnesses: expected V (n, T, n_out) and bounds (T, n_out), got {V.shape}, "
                          f"{lower.shape}, {upper.shape}")
     tol = tolerance(lower, upper, rtol, atol)
-    with np.errstate(invalid="ignore"):
-        beyond = excess(V, lower, upper, tol)
-        outside = beyond > 0
-    rows = np.flatnonzero(outside.any(axis=(1, 2)))
+    rows, t, i, e, rel = _scan(np.ascontiguousarray(V), upper + tol, lower - tol, upper - lower)
     if not len(rows):
         return Witnesses.empty()
-    width = upper - lower
-    ex = np.where(outside[rows], beyond[rows], 0.0)
-    with np.errstate(divide="ignore", invalid="ignore"):
-        rel = np.where(outside[rows], np.where(width > 0, ex / width, np.inf), -1.0)
-    flat = rel.reshape(len(rows), -1)
-    k = np.argmax(flat, axis=1)
-    t, i = np.unravel_index(k, lower.shape)
-    e = ex[np.arange(len(rows)), t, i]
     side = np.where(V[rows, t, i] > upper[t, i], 1, -1).astype(np.int8)
-    return Witnesses(rows.astype(np.int64), t.astype(np.int64), i.astype(np.int64), side, e,
-                     flat[np.arange(len(rows)), k])
+    return Witnesses(rows, t, i, side, e, rel)
+
+
+@njit(cache=True)
+def _scan(V, hi, lo, width):
+    """One pass over V for :func:`witnesses`: each row with a value beyond [lo, hi] (the :func:`excess`
+    of it, > 0), where its excess over the width is largest (a zero width: infinite; the first such
+    point in (t, i) order), that excess and that ratio. A NaN value is never beyond."""
+    n, T, m = V.shape
+    rows = np.empty(n, dtype=np.int64)
+    ts = np.empty(n, dtype=np.int64)
+    cs = np.empty(n, dtype=np.int64)
+    ex = np.empty(n)
+    rel = np.empty(n)
+    k = 0
+    for r in range(n):
+        best, bt, bc, be = -1.0, -1, -1, 0.0
+        for t in range(T):
+            for c in range(m):
+                v = V[r, t, c]
+                above, below = v - hi[t, c], lo[t, c] - v
+                b = above if above > below else below  # np.fmax of the two (both NaN for a NaN value)
+                if b > 0:
+                    q = b / width[t, c] if width[t, c] > 0 else np.inf
+                    if q > best:
+                        best, bt, bc, be = q, t, c, b
+        if bt >= 0:
+            rows[k], ts[k], cs[k], ex[k], rel[k] = r, bt, bc, be, best
+            k += 1
+    return rows[:k], ts[:k], cs[:k], ex[:k], rel[:k]

@@ -89,6 +89,44 @@ def test_witnesses_locate_the_worst_relative_excess():
     assert witnesses(V, lower, upper).index.tolist() == [1, 2]  # exact comparison: sample 2 leaves by 1e-7
 
 
+def _numpy_witnesses(V, lower, upper, rtol, atol):
+    """Where each leaving row leaves most, in array operations (the compiled scan's independent path)."""
+    tol = atol + rtol * np.maximum(np.abs(lower), np.abs(upper))
+    with np.errstate(invalid="ignore"):
+        beyond = np.fmax(V - (upper + tol), (lower - tol) - V)
+        outside = beyond > 0
+    rows = np.flatnonzero(outside.any(axis=(1, 2)))
+    width = upper - lower
+    with np.errstate(divide="ignore", invalid="ignore"):
+        rel = np.where(outside[rows], np.where(width > 0, beyond[rows] / width, np.inf), -1.0)
+    k = np.argmax(rel.reshape(len(rows), -1), axis=1)
+    t, i = np.unravel_index(k, lower.shape)
+    return rows, t, i, beyond[rows, t, i], rel.reshape(len(rows), -1)[np.arange(len(rows)), k]
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_witnesses_equal_array_operations_on_random_values(seed):
+    """Random values around random bounds, with zero widths, NaN rows and ties of the largest ratio
+    (the first in (t, i) order wins, as np.argmax): the same rows, points, excesses and ratios, bit for bit."""
+    rng = np.random.default_rng(seed)
+    lower = rng.normal(size=(40, 7))
+    upper = lower + rng.uniform(0, 2, size=lower.shape)
+    zero = rng.uniform(size=lower.shape) < 0.1
+    upper[zero] = lower[zero]  # zero widths
+    V = lower + rng.uniform(size=(300, 40, 7)) * (upper - lower)
+    push = rng.uniform(size=V.shape) < 0.003  # a few points outside, by up to 0.3, either side
+    V[push] = np.where(rng.uniform(size=push.sum()) < 0.5, np.broadcast_to(lower, V.shape)[push] - rng.uniform(0, 0.3, push.sum()),
+                       np.broadcast_to(upper, V.shape)[push] + rng.uniform(0, 0.3, push.sum()))
+    V[rng.uniform(size=300) < 0.05, 5:] = np.nan
+    V[7] = upper + 0.5 * (upper - lower)  # every point of row 7 at the same ratio 0.5 (zero widths: inf)
+    w = witnesses(V, lower, upper, rtol=1e-3, atol=1e-4)
+    rows, t, i, e, rel = _numpy_witnesses(V, lower, upper, 1e-3, 1e-4)
+    assert 50 < len(rows) < 300 and 7 in rows.tolist()
+    for got, want in ((w.index, rows), (w.t, t), (w.component, i), (w.excess, e), (w.excess_relative, rel)):
+        np.testing.assert_array_equal(got, want)
+    np.testing.assert_array_equal(w.side, np.where(V[rows, t, i] > upper[t, i], 1, -1))
+
+
 def test_segment_points_run_from_the_witness_to_the_vertex():
     p, v = np.array([0.2, 0.4]), np.array([1.0, 0.0])
     np.testing.assert_allclose(segment_points(p, v, 3), [[0.2, 0.4], [0.6, 0.2], [1.0, 0.0]])

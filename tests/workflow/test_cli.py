@@ -201,7 +201,7 @@ def test_help_lists_every_exit_status():
 
 def test_compile_fills_numbas_cache_so_that_a_run_process_compiles_nothing(tmp_path):
     """`sts-reach compile` (what `make install` runs) into an empty numba cache; then a worker's task in a new
-    process finds every kernel of the compiled integration there: cache hits, no misses."""
+    process finds every kernel of the compiled integration and of the checks there: cache hits, no misses."""
     import json
     import subprocess
     import sys
@@ -211,7 +211,7 @@ def test_compile_fills_numbas_cache_so_that_a_run_process_compiles_nothing(tmp_p
     env = {"NUMBA_CACHE_DIR": str(cache)}
     out = json.loads(sts_reach("compile", env=env).stdout)
     assert out["system"] == "sts" and out["numba_cache_dir"] == str(cache)
-    assert set(out["seconds"]) == {"configuration", "one thread", "all threads"}
+    assert set(out["seconds"]) == {"configuration", "one thread", "all threads", "checks"}
     assert any(cache.rglob("*.nbi"))
     probe = """
 import json, numba
@@ -223,10 +223,14 @@ limit_threads(1)
 d = config.description
 for sens in (False, True):
     simulate(config, d.box.nominal[None], sensitivities=sens)
-stats = _integrate_compiled.stats
-print(json.dumps({"hits": sum(stats.cache_hits.values()), "misses": sum(stats.cache_misses.values())}))
+from sts_core.validation import _scan, witnesses
+V = config.description.values(simulate(config, d.box.nominal[None], sensitivities=False).x, d.box.nominal[None])
+witnesses(V, V[0] - 1, V[0] + 1)
+stats = [k.stats for k in (_integrate_compiled, _scan)]
+print(json.dumps({"hits": sum(sum(s.cache_hits.values()) for s in stats),
+                  "misses": sum(sum(s.cache_misses.values()) for s in stats)}))
 """
     proc = subprocess.run([sys.executable, "-c", probe], env={**os.environ, **env}, capture_output=True,
                           text=True, check=True, cwd=tmp_path)
-    assert json.loads(proc.stdout.strip().splitlines()[-1]) == {"hits": 1, "misses": 0}
+    assert json.loads(proc.stdout.strip().splitlines()[-1]) == {"hits": 2, "misses": 0}
 
