@@ -144,25 +144,16 @@ class ContainmentAccumulator:
         failed = ~np.all(np.isfinite(V), axis=(1, 2))
         idx = np.flatnonzero(~failed)
         self.failed.append(start + np.flatnonzero(failed))
-        Vv = V if len(idx) == len(V) else V[idx]
         if not len(idx):
             return
         self.k += len(idx)
-        beyond = excess(Vv, self.lower, self.upper, self.tol)
-        outside = beyond > 0
-        self.outside_tc += outside.sum(axis=0)
-        self.outside_samples.append(start + idx[outside.any(axis=(1, 2))])
-        self.v_min = np.minimum(self.v_min, Vv.min(axis=0))
-        self.v_max = np.maximum(self.v_max, Vv.max(axis=0))
-        if outside.any():
-            width = self.upper - self.lower
-            with np.errstate(divide="ignore", invalid="ignore"):
-                rel = np.where(outside, beyond / width, 0.0)
-            rel = np.where(outside & (width == 0), np.inf, rel)
-            for attr, a in (("worst", np.where(outside, beyond, 0.0)), ("worst_rel", rel)):
-                s, t, i = np.unravel_index(int(np.argmax(a)), a.shape)
-                if a[s, t, i] > getattr(self, attr)[0]:
-                    setattr(self, attr, (float(a[s, t, i]), (int(start + idx[s]), int(t), int(i))))
+        leaving, worst, where, worst_rel, where_rel = _accumulate(
+            np.ascontiguousarray(V if len(idx) == len(V) else V[idx]), self.upper + self.tol, self.lower - self.tol,
+            self.upper - self.lower, self.outside_tc, self.v_min, self.v_max)
+        self.outside_samples.append(start + idx[leaving])
+        for attr, value, (s, t, i) in (("worst", worst, where), ("worst_rel", worst_rel, where_rel)):
+            if value > getattr(self, attr)[0]:  # the block's first largest, if larger than the blocks' before
+                setattr(self, attr, (float(value), (int(start + idx[s]), int(t), int(i))))
 
     def outside_sample_indices(self) -> np.ndarray:
         """Indices of the valid samples with at least one point outside the bounds."""
@@ -249,6 +240,38 @@ def witnesses(V: np.ndarray, lower: np.ndarray, upper: np.ndarray, *, rtol: floa
         return Witnesses.empty()
     side = np.where(V[rows, t, i] > upper[t, i], 1, -1).astype(np.int8)
     return Witnesses(rows, t, i, side, e, rel)
+
+
+@njit(cache=True)
+def _accumulate(V, hi, lo, width, outside_tc, v_min, v_max):
+    """One pass over a block V (finite rows) for :meth:`ContainmentAccumulator.add`: adds the points beyond
+    [lo, hi] (the :func:`excess` of each, > 0) to ``outside_tc`` and the block's values to the hull
+    ``v_min``/``v_max`` (in place); returns which rows leave, and the largest excess and the largest
+    excess over the width (a zero width: infinite), each at its first (row, t, i) in order (0 when none)."""
+    n, T, m = V.shape
+    leaving = np.zeros(n, dtype=np.bool_)
+    worst, worst_rel = 0.0, 0.0
+    at = (0, 0, 0)
+    at_rel = (0, 0, 0)
+    for r in range(n):
+        for t in range(T):
+            for c in range(m):
+                v = V[r, t, c]
+                if v < v_min[t, c]:
+                    v_min[t, c] = v
+                if v > v_max[t, c]:
+                    v_max[t, c] = v
+                above, below = v - hi[t, c], lo[t, c] - v
+                b = above if above > below else below
+                if b > 0:
+                    outside_tc[t, c] += 1
+                    leaving[r] = True
+                    q = b / width[t, c] if width[t, c] != 0 else np.inf
+                    if b > worst:
+                        worst, at = b, (r, t, c)
+                    if q > worst_rel:
+                        worst_rel, at_rel = q, (r, t, c)
+    return leaving, worst, at, worst_rel, at_rel
 
 
 @njit(cache=True)

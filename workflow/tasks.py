@@ -122,10 +122,11 @@ def compile_kernels(config: RunConfig) -> dict[str, float]:
                       atol=integ["atol"], method=integ["method"])
         out[label] = round(time.perf_counter() - begin, 3)
     numba.set_num_threads(threads)
-    from sts_core.validation import witnesses  # the checks' scan
+    from sts_core.validation import containment, witnesses  # the checks' and the report's passes
 
     begin = time.perf_counter()
     witnesses(np.zeros((1, 2, 1)), np.zeros((2, 1)), np.ones((2, 1)))
+    containment(np.zeros((1, 2, 1)), np.zeros((2, 1)), np.ones((2, 1)))
     out["checks"] = round(time.perf_counter() - begin, 3)
     return out
 

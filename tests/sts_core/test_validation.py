@@ -91,3 +91,41 @@ def test_blockwise_accumulation_equals_the_whole_array():
     assert whole["n_outside"] > 0 and whole["n_failed"] == 2
     outside = np.flatnonzero(np.any((V < lower - 1e-3) | (V > upper + 1e-3), axis=(1, 2)) & np.all(np.isfinite(V), axis=(1, 2)))
     np.testing.assert_array_equal(acc.outside_sample_indices(), outside)
+
+
+@pytest.mark.parametrize("seed", [0, 1])
+def test_containment_equals_array_operations_on_random_values(seed):
+    """The compiled pass against a transcription in array operations: per-(t, i) counts, leaving samples,
+    the hull, and the worst excess and worst relative excess with where they are (the first in (sample,
+    t, i) order on a tie), on random values with failed rows, zero widths and a tie."""
+    rng = np.random.default_rng(seed)
+    T, m, n, rtol, atol = 30, 5, 200, 1e-3, 1e-4
+    lower = rng.normal(size=(T, m))
+    upper = lower + rng.uniform(0, 2, size=(T, m))
+    zero = rng.uniform(size=(T, m)) < 0.1
+    upper[zero] = lower[zero]
+    V = rng.uniform(lower - 0.2, upper + 0.2, size=(n, T, m))
+    V[[3, 90]] = np.nan
+    V[[10, 11], 4, 2] = upper[4, 2] + 5.0  # the same largest excess twice: sample 10's counts
+    c = containment(V, lower, upper, rtol=rtol, atol=atol)
+
+    ok = np.all(np.isfinite(V), axis=(1, 2))
+    Vv, idx = V[ok], np.flatnonzero(ok)
+    tol = atol + rtol * np.maximum(np.abs(lower), np.abs(upper))
+    beyond = np.fmax(Vv - (upper + tol), (lower - tol) - Vv)
+    out = beyond > 0
+    width = upper - lower
+    with np.errstate(divide="ignore", invalid="ignore"):
+        rel = np.where(out, np.where(width != 0, beyond / width, np.inf), 0.0)
+    a = np.where(out, beyond, 0.0)
+    s, t, i = np.unravel_index(np.argmax(a), a.shape)
+    sr, tr, ir = np.unravel_index(np.argmax(rel), rel.shape)
+    assert (c.worst_excess, c.worst_excess_index) == (a[s, t, i], (idx[s], t, i)) and idx[s] == 10
+    assert (c.worst_excess_relative, c.worst_excess_relative_index) == (rel[sr, tr, ir], (idx[sr], tr, ir))
+    assert c.n_outside == out.sum() and c.n_failed == 2 and c.n_points == Vv.size
+    np.testing.assert_array_equal(c.fraction_inside_per_time, 1 - out.sum(axis=(0, 2)) / (len(Vv) * m))
+    np.testing.assert_array_equal(c.fraction_inside_per_component, 1 - out.sum(axis=(0, 1)) / (len(Vv) * T))
+    assert c.trajectories_inside == 1 - out.any(axis=(1, 2)).sum() / len(Vv)
+    hull = Vv.max(axis=0) - Vv.min(axis=0)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        np.testing.assert_array_equal(c.width_ratio_max, np.nanmax(np.where(hull > 0, width / hull, np.nan), axis=0))

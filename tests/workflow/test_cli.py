@@ -223,14 +223,15 @@ limit_threads(1)
 d = config.description
 for sens in (False, True):
     simulate(config, d.box.nominal[None], sensitivities=sens)
-from sts_core.validation import _scan, witnesses
+from sts_core.validation import _accumulate, _scan, containment, witnesses
 V = config.description.values(simulate(config, d.box.nominal[None], sensitivities=False).x, d.box.nominal[None])
 witnesses(V, V[0] - 1, V[0] + 1)
-stats = [k.stats for k in (_integrate_compiled, _scan)]
+containment(V, V[0] - 1, V[0] + 1)
+stats = [k.stats for k in (_integrate_compiled, _scan, _accumulate)]
 print(json.dumps({"hits": sum(sum(s.cache_hits.values()) for s in stats),
                   "misses": sum(sum(s.cache_misses.values()) for s in stats)}))
 """
     proc = subprocess.run([sys.executable, "-c", probe], env={**os.environ, **env}, capture_output=True,
                           text=True, check=True, cwd=tmp_path)
-    assert json.loads(proc.stdout.strip().splitlines()[-1]) == {"hits": 2, "misses": 0}
+    assert json.loads(proc.stdout.strip().splitlines()[-1]) == {"hits": 3, "misses": 0}
 
