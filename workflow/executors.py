@@ -75,7 +75,6 @@ class DaskExecutor:
         self.client = client
         self.retries = retries
         self.show_progress = show_progress
-        self._warming: list = []  # warm-up futures, held so that the scheduler keeps their tasks
 
     @property
     def threads(self) -> int:
@@ -113,10 +112,14 @@ class DaskExecutor:
     def warm_up(self, fn: Callable, *args) -> None:
         """fn(*args) once on every worker, now, not waited for: imports and per-process caches made while
         this process prepares the next phase. A failure here is not reported (the real tasks report it)."""
-        self._warming = [f for f in self._warming if not f.done()]
+        from distributed import fire_and_forget
+
+        # large arguments (a configuration sent whole) go to every worker once, not inside each task
+        args = tuple(self.client.scatter(a, broadcast=True, hash=False) if isinstance(a, bytes) and len(a) > 2**20
+                     else a for a in args)
         for worker in self.client.scheduler_info()["workers"]:
-            self._warming.append(self.client.submit(fn, *args, workers=[worker], allow_other_workers=False,
-                                                    pure=False, key=f"warm-up-{fn.__name__}-{uuid.uuid4().hex}"))
+            fire_and_forget(self.client.submit(fn, *args, workers=[worker], allow_other_workers=False, pure=False,
+                                               key=f"warm-up-{fn.__name__}-{uuid.uuid4().hex}"))
 
     def submit(self, fn: Callable, *args) -> Any:
         """fn(*args) as one task on the cluster, running while this process goes on; :meth:`result` waits."""

@@ -29,7 +29,8 @@ from storage.lock import RunLock
 from storage.store import Store, make_dataset
 
 from .config import RunConfig
-from .tasks import check_chunk, falsification_start, run_chunk, simulate_vertices, stacked_sensitivities, warm_up_run
+from .tasks import (check_chunk, falsification_start, packed_config, run_chunk, simulate_vertices,
+                    stacked_sensitivities, warm_up_run)
 
 VERTEX_CHUNK = 256
 BOUNDS_WINDOW = 64  # sample chunks of stored bounds read at a time
@@ -260,7 +261,7 @@ def integration_tasks(config: RunConfig, store: Store, record: RunRecord, log) -
 
 def _run_analysis(config: RunConfig, store: Store, executor, log) -> RunRecord:
     record = RunRecord()
-    executor.warm_up(warm_up_run, config.to_json())
+    executor.warm_up(warm_up_run, config.to_json(), packed_config(config))
     tasks = integration_tasks(config, store, record, log)
     start = time.perf_counter()
     record.task_summaries = executor.map(run_chunk, tasks, label="integrations")

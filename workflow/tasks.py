@@ -20,15 +20,36 @@ from storage.store import Store
 from .config import RunConfig
 
 
+_RECEIVED: dict[str, RunConfig] = {}  # configurations the client sent whole (warm_up_run), until first loaded
+
+
 @lru_cache(maxsize=64)  # a comparison's tasks interleave its designs' configurations
 def load_config(config_json: str) -> RunConfig:
-    """The configuration (and, lazily, its closed loop) once per process."""
-    return RunConfig.from_dict(json.loads(config_json))
+    """The configuration (and, lazily, its closed loop) once per process: the one the client sent, if it did."""
+    received = _RECEIVED.pop(config_json, None)
+    return received if received is not None else RunConfig.from_dict(json.loads(config_json))
 
 
-def warm_up_run(config_json: str) -> None:
-    """A worker's first cost of a run (imports, the configuration and its closed loop: for STS the Riccati
-    solve), paid while the client prepares the store."""
+def packed_config(config: RunConfig) -> bytes | None:
+    """``config`` pickled whole, closed loop included, for :func:`warm_up_run`; None if it does not pickle."""
+    import pickle
+
+    try:
+        return pickle.dumps(config, protocol=pickle.HIGHEST_PROTOCOL)
+    except Exception:  # a system holding something unpicklable: each worker builds its own
+        return None
+
+
+def warm_up_run(config_json: str, packed: bytes | None = None) -> None:
+    """A worker's first cost of a run (imports, the configuration and its closed loop), paid while the
+    client prepares the store. ``packed`` (:func:`packed_config`): the client's configuration, whose
+    closed loop (for STS: the Riccati solution, 0.5 s to redo) the worker then uses as it is."""
+    if packed is not None:
+        import pickle
+
+        config = pickle.loads(packed)
+        if config.to_json() == config_json:
+            _RECEIVED[config_json] = config
     load_config(config_json)
 
 
