@@ -4,6 +4,8 @@ import os
 import time
 from pathlib import Path
 
+import numpy as np
+
 from workflow.executors import DaskExecutor, SerialExecutor
 
 
@@ -33,3 +35,30 @@ def test_serial_warm_up_calls_nothing(tmp_path):
     SerialExecutor().warm_up(_mark, str(tmp_path))
     time.sleep(0.6)
     assert not list(tmp_path.iterdir())
+
+
+def test_a_workers_warm_up_keeps_the_configuration_the_client_sent(monkeypatch):
+    """warm_up_run with the client's configuration pickled whole: the worker's tasks then load that one,
+    closed loop included, without building it again; one sent for another configuration is not used."""
+    from workflow import tasks
+    from workflow.config import RunConfig
+
+    config = RunConfig.from_dict({"sampling": {"samples": 7}})
+    other = RunConfig.from_dict({"sampling": {"samples": 9}})
+    packed = tasks.packed_config(config)
+    tasks.load_config.cache_clear()
+    real = RunConfig.from_dict.__func__
+    built = []
+
+    def counting(cls, data):
+        built.append(data["sampling"]["samples"])
+        return real(cls, data)
+
+    monkeypatch.setattr(RunConfig, "from_dict", classmethod(counting))
+    tasks.warm_up_run(config.to_json(), packed)
+    got = tasks.load_config(config.to_json())
+    assert built == [] and got.hash == config.hash
+    np.testing.assert_array_equal(got.problem.closed_loop.gain.table.y_old, config.problem.closed_loop.gain.table.y_old)
+    tasks.warm_up_run(other.to_json(), packed)  # not this configuration's: built here
+    assert built == [9] and tasks.load_config(other.to_json()).hash == other.hash
+    tasks.load_config.cache_clear()
