@@ -189,9 +189,10 @@ class Store:
         arrays = sorted([*variables, "status"])
         ds = make_dataset(schema, group, data, time)
         ds.attrs.update({"chunk_size": chunk_size, "n_chunks": n_chunks, "n_samples": n})
-        for name in ds.data_vars:  # every array chunked exactly like the tasks along `sample` (or `chunk`), whole otherwise
-            if ds[name].dims[0] in ("sample", "chunk"):
-                ds[name].encoding["chunks"] = ((chunk_size if ds[name].dims[0] == "sample" else 1),) + ds[name].shape[1:]
+        for name in ds.data_vars:  # chunked exactly like the tasks along `sample` (one row per `chunk`), whole otherwise
+            first = ds[name].dims[0]
+            if first in ("sample", "chunk"):
+                ds[name].encoding["chunks"] = (chunk_size if first == "sample" else 1,) + ds[name].shape[1:]
             if ds[name].dtype.kind == "f" and name != "p":
                 # a checksum instead of Zstandard, which saves 4-5 % of a chunk of trajectories or sensitivities
                 # and costs ~2 ms per MB to write and ~1.5 to read, each time a phase reads them; the checksum
@@ -248,7 +249,7 @@ class Store:
         return sizes
 
     def read_region(self, group: str, name: str, region: slice) -> np.ndarray:
-        """``group/name`` over a sample region (or, for a per-chunk array, a chunk region), read with Zarr directly.
+        """``group/name`` over a sample region (a chunk region for a per-chunk array), read with Zarr directly.
 
         No dask here: inside a ``distributed`` worker a dask read would be sent to the cluster, and
         the waiting task secedes from the worker's thread pool, so the worker starts another task

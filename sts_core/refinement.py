@@ -32,7 +32,7 @@ from typing import Callable, Sequence
 
 import numpy as np
 
-from .bounds import combine_bounds, widen_bounds
+from .bounds import combine_bounds
 from .falsification import LocalSearchResult
 from .overapprox import Evaluate, OverApproximation, over_approximate
 from .validation import Witnesses, witnesses
@@ -70,7 +70,7 @@ class Found:
 
 
 CheckKnown = Callable[[np.ndarray, np.ndarray], Sequence[Found]]
-SensitivitiesFn = Callable[[np.ndarray], tuple[np.ndarray, np.ndarray]]
+SensitivityBoundsFn = Callable[[np.ndarray], tuple[tuple[np.ndarray, np.ndarray], np.ndarray]]
 SearchFn = Callable[[np.ndarray, np.ndarray, np.ndarray], Sequence[LocalSearchResult]]
 
 
@@ -175,7 +175,7 @@ def _worst_starts(found: Sequence[Found], k: int) -> np.ndarray:
 
 
 def refine(S_lower: np.ndarray, S_upper: np.ndarray, box_lower: np.ndarray, box_upper: np.ndarray, *,
-           evaluate: Evaluate, check_known: CheckKnown, sensitivities: SensitivitiesFn,
+           evaluate: Evaluate, check_known: CheckKnown, sensitivity_bounds: SensitivityBoundsFn,
            search: SearchFn | None = None, fallback_starts: Callable[[int, int], np.ndarray] | None = None,
            check_holdout: Callable[[np.ndarray, np.ndarray], Found] | None = None, max_rounds: int = 8,
            starts: int = 4, n_segment: int = 4, max_points: int = 2048, rtol: float = 0.0, atol: float = 0.0,
@@ -186,8 +186,9 @@ def refine(S_lower: np.ndarray, S_upper: np.ndarray, box_lower: np.ndarray, box_
 
     ``evaluate(vertices)`` → values (m, T, n_out) (Proposition 1's vertex simulations);
     ``check_known(lower, upper)`` → the witnesses among the stored known trajectories;
-    ``sensitivities(P)`` → (S (k, T, n_out, n_p), values (k, T, n_out)), NaN rows where the
-    integration failed; ``search(starts, S_lower, S_upper)`` → one local search per start (with
+    ``sensitivity_bounds(P)`` → ((S̲, S̄) (T, n_out, n_p): the NaN-aware elementwise min and max of the
+    points' sensitivities, all the widening needs of them; values (k, T, n_out), NaN rows where the
+    integration failed), so that k full sensitivities need not travel; ``search(starts, S_lower, S_upper)`` → one local search per start (with
     P_evaluated/V_evaluated), starting from the worst witnesses, topped up by
     ``fallback_starts(round, k)``; ``check_holdout(lower, upper)`` → the holdout set's witnesses.
     ``rtol``/``atol``: the containment tolerance of :func:`sts_core.validation.tolerance`.
@@ -256,12 +257,12 @@ def refine(S_lower: np.ndarray, S_upper: np.ndarray, box_lower: np.ndarray, box_
         # the searches (the longer tasks, first) and the segments' sensitivities are independent
         results, segment = together([
             (lambda: list(search(st, L, U))) if search is not None and len(st) else list,
-            (lambda: sensitivities(P_seg)) if len(P_seg) else tuple])
+            (lambda: sensitivity_bounds(P_seg)) if len(P_seg) else tuple])
         L_new, U_new = L, U
         new_P, new_V = [], []
         if len(P_seg):
-            S, V = segment
-            L_new, U_new = widen_bounds(L_new, U_new, S)
+            S_seen, V = segment
+            L_new, U_new = combine_bounds([(L_new, U_new), S_seen], check=False)
             new_P.append(P_seg)
             new_V.append(np.asarray(V, dtype=float))
         J_F_t, n_search = None, 0

@@ -29,8 +29,8 @@ from storage.lock import RunLock
 from storage.store import Store, make_dataset
 
 from .config import RunConfig
-from .tasks import (check_chunk, falsification_start, packed_config, run_chunk, simulate_vertices,
-                    stacked_sensitivities, warm_up_run)
+from .tasks import (check_chunk, falsification_start, packed_config, run_chunk, segment_sensitivity_bounds,
+                    simulate_vertices, warm_up_run)
 
 VERTEX_CHUNK = 256
 BOUNDS_WINDOW = 64  # sample chunks of stored bounds read at a time
@@ -458,17 +458,17 @@ def refinement_phase(config: RunConfig, store: Store, executor, bounds: dict, ev
                              checked)["validation"][0]
         return Found("holdout", found.witnesses, found.p, found.counts)
 
-    def sensitivities(P):
-        parts = executor.map(stacked_sensitivities, [(cfg_json, P[k:k + chunk]) for k in range(0, len(P), chunk)],
+    def sensitivity_bounds(P):
+        parts = executor.map(segment_sensitivity_bounds, [(cfg_json, P[k:k + chunk]) for k in range(0, len(P), chunk)],
                              label="witness segments")
-        return np.concatenate([p[0] for p in parts]), np.concatenate([p[1] for p in parts])
+        return combine_bounds((p[0] for p in parts), check=False), np.concatenate([p[1] for p in parts])
 
     def search(st, L, U):
         return executor.map(falsification_start, [(cfg_json, s, L, U) for s in st], label="falsification")
 
     S_lower, S_upper = stack_bounds(bounds)
     result = refine(S_lower, S_upper, pr.box.lower, pr.box.upper, evaluate=evaluate, check_known=check_known,
-                    sensitivities=sensitivities, search=search,
+                    sensitivity_bounds=sensitivity_bounds, search=search,
                     fallback_starts=lambda r, k: latin_hypercube(pr.box, k, f["seed"] + r),
                     check_holdout=check_holdout if store.has_group("validation") else None,
                     max_rounds=f["max_rounds"], starts=f["starts"], n_segment=f["segment_points"],

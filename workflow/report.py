@@ -490,7 +490,7 @@ def report_from_store(store_path: str | Path, out_dir: Path, max_figure_samples:
         groups["validation"] = lazy["validation"].isel(sample=drawn_indices(n, outside, max_figure_samples)).load()
         validation_counts = (n, int((lazy["validation"]["status"] != 0).sum()))
 
-    def harder_sections() -> dict:  # called by write_report once the figures are drawing: the corners' task runs meanwhile
+    def harder_sections() -> dict:  # write_report calls it once the figures are drawing (the corners' task meanwhile)
         if corners is not None:
             c = executor.result(corners) if executor is not None else corners
             harder["corners_in_bounds"] = {k: v for k, v in c["bounds"].items() if k != "outside_samples"}

@@ -124,8 +124,9 @@ def chunk_bounds(config: RunConfig, x: np.ndarray, S_x: np.ndarray, p: np.ndarra
 def compile_kernels(config: RunConfig) -> dict[str, float]:
     """Every numba kernel a run of ``config`` calls, compiled into numba's cache (or loaded from it), and the
     seconds it took: one sample with and without sensitivities on one thread (a worker's tasks), then a
-    batch on all threads (an in-process run). ``make install`` does it (``sts-reach compile``), so that the
-    first run's processes load the kernels instead of each compiling them."""
+    batch on all threads (an in-process run), then the checks' and the report's passes over trajectories.
+    ``make install`` does it (``sts-reach compile``), so that the first run's processes load the kernels
+    instead of each compiling them."""
     import numba
 
     from sts_core.sensitivity import PARALLEL_MIN_BATCH
@@ -178,6 +179,16 @@ def stacked_sensitivities(config_json: str, P: np.ndarray, threads: int | None =
     S[sol.status != 0] = np.nan
     V[sol.status != 0] = np.nan
     return S, V
+
+
+def segment_sensitivity_bounds(config_json: str, P: np.ndarray, threads: int | None = 1
+                               ) -> tuple[tuple[np.ndarray, np.ndarray], np.ndarray]:
+    """The elementwise min and max of [S^x; S^y; S^u] over the points P (`eq:SamplingApproach`; failed ones
+    skipped), and their values [x, y, u] (k, T, n_x + n_y + n_u), NaN rows where the integration failed:
+    what the refinement needs of a batch of witness-segment points, 0.5 MB of bounds instead of their full
+    sensitivities (0.5 MB each)."""
+    S, V = stacked_sensitivities(config_json, P, threads)
+    return sampled_bounds(S, axis=0, check=False), V
 
 
 def chunk_values(config: RunConfig, store: Store, group: str, chunk: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:

@@ -127,6 +127,14 @@ def test_witnesses_equal_array_operations_on_random_values(seed):
     np.testing.assert_array_equal(w.side, np.where(V[rows, t, i] > upper[t, i], 1, -1))
 
 
+def _bounds_of(system):
+    """What the refinement asks of a batch of points: the min and max of their sensitivities, and their values."""
+    def fn(P):
+        S, V = system.sensitivities(P)
+        return sampled_bounds(S, check=False), V
+    return fn
+
+
 def test_segment_points_run_from_the_witness_to_the_vertex():
     p, v = np.array([0.2, 0.4]), np.array([1.0, 0.0])
     np.testing.assert_allclose(segment_points(p, v, 3), [[0.2, 0.4], [0.6, 0.2], [1.0, 0.0]])
@@ -146,7 +154,7 @@ def test_the_loop_finds_a_dip_that_sampling_misses():
     def search(starts, L_, U_):
         return [local_search(dip.sensitivities, s, L_, U_, LO, UP, max_calls=8, maxiter=6) for s in starts]
 
-    res = refine(L, U, LO, UP, evaluate=dip.values, check_known=_known(dip, P_b), sensitivities=dip.sensitivities,
+    res = refine(L, U, LO, UP, evaluate=dip.values, check_known=_known(dip, P_b), sensitivity_bounds=_bounds_of(dip),
                  search=search, fallback_starts=lambda r, k: _lhs(k, 10 + r), max_rounds=8, starts=4)
     assert res.converged and res.remaining == ()
     assert res.rounds[0].n_widened > 0 and res.rounds[0].n_search_points > 0
@@ -168,7 +176,7 @@ def test_a_witness_that_leaves_again_feeds_its_segment():
     L, U = sampled_bounds(bump.sensitivities(P_b)[0])
     top = bump.c[None]
     known = _known(bump, np.concatenate([P_b, top]))
-    res = refine(L, U, LO, UP, evaluate=bump.values, check_known=known, sensitivities=bump.sensitivities,
+    res = refine(L, U, LO, UP, evaluate=bump.values, check_known=known, sensitivity_bounds=_bounds_of(bump),
                  search=None, max_rounds=8, n_segment=4)
     first, second = res.rounds[0], res.rounds[1]
     assert first.n_witnesses == 1 and first.found[0].witnesses.index.tolist() == [len(P_b)]
@@ -185,7 +193,7 @@ def test_budget_exhausted_is_reported_with_what_still_leaves():
     P_b = _lhs(12, 8)
     L, U = sampled_bounds(bump.sensitivities(P_b)[0])
     known = _known(bump, np.concatenate([P_b, bump.c[None]]))
-    res = refine(L, U, LO, UP, evaluate=bump.values, check_known=known, sensitivities=bump.sensitivities,
+    res = refine(L, U, LO, UP, evaluate=bump.values, check_known=known, sensitivity_bounds=_bounds_of(bump),
                  search=None, max_rounds=1)
     assert not res.converged and len(res.rounds) == 1
     assert [f.source for f in res.remaining] == ["P_b", "evidence"]
@@ -205,7 +213,7 @@ def test_holdout_witnesses_feed_the_loop_and_the_hull_keeps_the_held_out_bounds(
         w = witnesses(dip.values(P_s), lower, upper)
         return Found("holdout", w, P_s[w.index], {"n": len(P_s), "any": len(w)})
 
-    res = refine(L, U, LO, UP, evaluate=dip.values, check_known=_known(dip, P_b), sensitivities=dip.sensitivities,
+    res = refine(L, U, LO, UP, evaluate=dip.values, check_known=_known(dip, P_b), sensitivity_bounds=_bounds_of(dip),
                  check_holdout=holdout, max_rounds=8)
     assert len(res.holdout) > 0 and res.rounds[0].phase == "holdout"
     assert res.holdout_fed and res.converged
