@@ -91,9 +91,24 @@ def tolerance(lower: np.ndarray, upper: np.ndarray, rtol: float, atol: float) ->
     return atol + rtol * np.maximum(np.abs(lower), np.abs(upper))
 
 
+def _limits(lower: np.ndarray, upper: np.ndarray, tol: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """r̄ + tol, r̲ − tol and the width r̄ − r̲, (T, n_out) each: what :func:`excess` and the compiled passes
+    compare values with, computed once per set of bounds, not per sample."""
+    return upper + tol, lower - tol, upper - lower
+
+
 def excess(V: np.ndarray, lower: np.ndarray, upper: np.ndarray, tol: np.ndarray) -> np.ndarray:
-    """How far each value lies beyond [r̲ − tol, r̄ + tol]: positive outside, NaN for a NaN value."""
-    return np.fmax(V - (upper + tol), (lower - tol) - V)  # the (T, n_out) sums once, not per sample
+    """How far each value lies beyond [r̲ − tol, r̄ + tol]: positive outside, NaN for a NaN value (the
+    compiled passes use :func:`_beyond`, the same operations on one value)."""
+    hi, lo, _ = _limits(lower, upper, tol)
+    return np.fmax(V - hi, lo - V)
+
+
+@njit(cache=True)
+def _beyond(v, hi, lo):
+    """:func:`excess` of one value v against hi = r̄ + tol and lo = r̲ − tol (NaN for a NaN value)."""
+    above, below = v - hi, lo - v
+    return above if above > below else below  # np.fmax of the two: both are NaN when v is
 
 
 def containment(V: np.ndarray, lower: np.ndarray, upper: np.ndarray, *, rtol: float = 0.0, atol: float = 0.0,
@@ -123,6 +138,7 @@ class ContainmentAccumulator:
             raise ValueError(f"names: expected {lower.shape[1]} component names, got {len(names)}")
         self.tol = tolerance(lower, upper, rtol, atol)
         self.lower, self.upper, self.rtol, self.atol, self.names = lower, upper, float(rtol), float(atol), names
+        self._limits = _limits(lower, upper, self.tol)
         T, n_out = lower.shape
         self.n = self.k = 0
         self.failed: list[np.ndarray] = []
@@ -148,8 +164,8 @@ class ContainmentAccumulator:
             return
         self.k += len(idx)
         leaving, worst, where, worst_rel, where_rel = _accumulate(
-            np.ascontiguousarray(V if len(idx) == len(V) else V[idx]), self.upper + self.tol, self.lower - self.tol,
-            self.upper - self.lower, self.outside_tc, self.v_min, self.v_max)
+            np.ascontiguousarray(V if len(idx) == len(V) else V[idx]), *self._limits, self.outside_tc, self.v_min,
+            self.v_max)
         self.outside_samples.append(start + idx[leaving])
         for attr, value, (s, t, i) in (("worst", worst, where), ("worst_rel", worst_rel, where_rel)):
             if value > getattr(self, attr)[0]:  # the block's first largest, if larger than the blocks' before
@@ -235,7 +251,7 @@ def witnesses(V: np.ndarray, lower: np.ndarray, upper: np.ndarray, *, rtol: floa
         raise ValueError(f"witnesses: expected V (n, T, n_out) and bounds (T, n_out), got {V.shape}, "
                          f"{lower.shape}, {upper.shape}")
     tol = tolerance(lower, upper, rtol, atol)
-    rows, t, i, e, rel = _scan(np.ascontiguousarray(V), upper + tol, lower - tol, upper - lower)
+    rows, t, i, e, rel = _scan(np.ascontiguousarray(V), *_limits(lower, upper, tol))
     if not len(rows):
         return Witnesses.empty()
     side = np.where(V[rows, t, i] > upper[t, i], 1, -1).astype(np.int8)
@@ -261,8 +277,7 @@ def _accumulate(V, hi, lo, width, outside_tc, v_min, v_max):
                     v_min[t, c] = v
                 if v > v_max[t, c]:
                     v_max[t, c] = v
-                above, below = v - hi[t, c], lo[t, c] - v
-                b = above if above > below else below
+                b = _beyond(v, hi[t, c], lo[t, c])
                 if b > 0:
                     outside_tc[t, c] += 1
                     leaving[r] = True
@@ -290,9 +305,7 @@ def _scan(V, hi, lo, width):
         best, bt, bc, be = -1.0, -1, -1, 0.0
         for t in range(T):
             for c in range(m):
-                v = V[r, t, c]
-                above, below = v - hi[t, c], lo[t, c] - v
-                b = above if above > below else below  # np.fmax of the two (both NaN for a NaN value)
+                b = _beyond(V[r, t, c], hi[t, c], lo[t, c])
                 if b > 0:
                     q = b / width[t, c] if width[t, c] > 0 else np.inf
                     if q > best:

@@ -155,9 +155,9 @@ def sampled_sensitivity_bounds(config: RunConfig, store: Store, executor, edges:
             pieces += [w for w in ((begin, first * size), (last * size, end)) if w[0] < w[1]]
             for c in range(first, last, BOUNDS_WINDOW):
                 rows = slice(c, min(c + BOUNDS_WINDOW, last))
-                parts.append((min(rows.stop * size, end), {sym: tuple(
-                    reduce(store.read_region("samples", f"S_{sym}_chunk_{side}", rows), axis=0)
-                    for side, reduce in (("lower", np.fmin.reduce), ("upper", np.fmax.reduce))) for sym, _ in SYMBOLS}))
+                parts.append((min(rows.stop * size, end), {sym: combine_bounds(
+                    zip(*(store.read_region("samples", f"S_{sym}_chunk_{side}", rows) for side in ("lower", "upper"))),
+                    check=False) for sym, _ in SYMBOLS}))
         begin = end
     if pieces:  # one graph for all of them (each compute costs ~0.3 s of scheduling)
         lazies = [lazy_sensitivities(config, store, slice(*w)) for w in pieces]

@@ -113,12 +113,16 @@ def chunk_bounds(config: RunConfig, x: np.ndarray, S_x: np.ndarray, p: np.ndarra
     """The sampled bounds of S^x, S^y and S^u (`eq:SamplingApproach`) over one chunk's successful samples,
     stored with the chunk ("S_x_chunk_lower", ...): the bounds over any set of whole chunks are their
     elementwise min and max, with no sensitivity read back (the 100,000-sample store holds 20 GB of S_x)."""
-    d = config.description
-    S = d.stacked_sensitivities(x, S_x, p)
-    S[status != 0] = np.nan
-    lower, upper = sampled_bounds(S, axis=0, check=False)
-    return {f"S_{sym}_chunk_{side}": b[:, sl] for sym, sl in d.slices.items()
+    lower, upper = sampled_bounds(_stacked(config, x, S_x, p, status), axis=0, check=False)
+    return {f"S_{sym}_chunk_{side}": b[:, sl] for sym, sl in config.description.slices.items()
             for side, b in (("lower", lower), ("upper", upper))}
+
+
+def _stacked(config: RunConfig, x: np.ndarray, S_x: np.ndarray, p: np.ndarray, status: np.ndarray) -> np.ndarray:
+    """[S^x; S^y; S^u] (k, T, n_x + n_y + n_u, n_p), NaN rows where the integration failed."""
+    S = config.description.stacked_sensitivities(x, S_x, p)
+    S[status != 0] = np.nan
+    return S
 
 
 def compile_kernels(config: RunConfig) -> dict[str, float]:
@@ -173,12 +177,9 @@ def stacked_sensitivities(config_json: str, P: np.ndarray, threads: int | None =
     limit_threads(threads)
     config = load_config(config_json)
     sol = simulate(config, P, sensitivities=True)
-    d = config.description
-    S = d.stacked_sensitivities(sol.x, sol.S_x, P)
-    V = d.values(sol.x, P)
-    S[sol.status != 0] = np.nan
+    V = config.description.values(sol.x, P)
     V[sol.status != 0] = np.nan
-    return S, V
+    return _stacked(config, sol.x, sol.S_x, P, sol.status), V
 
 
 def segment_sensitivity_bounds(config_json: str, P: np.ndarray, threads: int | None = 1
