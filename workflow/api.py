@@ -17,7 +17,7 @@ from typing import Any, Callable
 import xarray as xr
 
 from .config import RunConfig
-from .executors import DaskExecutor, SerialExecutor
+from .executors import DaskExecutor, SerialExecutor, local_cluster
 from .pipeline import RunRecord, run_analysis
 
 
@@ -56,11 +56,9 @@ def _executor(client: Any, workers: int | None, serial: bool, show_progress: boo
             yield SerialExecutor(), None
             return
         if client is None:
-            from distributed import Client, LocalCluster
+            from distributed import Client
 
-            cluster = stack.enter_context(LocalCluster(
-                n_workers=workers or os.cpu_count() or 1, threads_per_worker=1, processes=True, host="127.0.0.1",
-                dashboard_address=None))
+            cluster = stack.enter_context(local_cluster(workers or os.cpu_count() or 1))
             client = stack.enter_context(Client(cluster))
         yield DaskExecutor(client, show_progress=show_progress), DaskExecutor(client, show_progress=False)
 

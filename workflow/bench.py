@@ -229,16 +229,15 @@ def run_bench(samples: int = 500, workers: int | None = None, baseline_samples: 
         out["accuracy"] = accuracy_check(config, accuracy_samples)
 
     if pipeline:
-        from distributed import Client, LocalCluster
+        from distributed import Client
 
-        from .executors import DaskExecutor
+        from .executors import DaskExecutor, local_cluster
         from .pipeline import run_analysis
         from .reporting import report_from_store
 
         n_workers = workers or os.cpu_count() or 1
         with tempfile.TemporaryDirectory(dir=store_dir) as tmp, \
-                LocalCluster(n_workers=n_workers, threads_per_worker=1, host="127.0.0.1",
-                             dashboard_address=None) as cluster, \
+                local_cluster(n_workers) as cluster, \
                 Client(cluster) as client, _RSSPoller() as rss:
             start = time.perf_counter()
             record = run_analysis(config, Path(tmp) / "bench.zarr", DaskExecutor(client, show_progress=False),

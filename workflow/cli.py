@@ -117,25 +117,33 @@ def _handshake(address: str, timeout: float) -> None:
 
 
 def _executor(args):
-    """A LocalCluster on 127.0.0.1 sized to the machine (or --workers), or --scheduler ADDRESS."""
-    from distributed import Client, LocalCluster
+    """A local cluster sized to the machine (or --workers; :func:`~workflow.executors.local_cluster`), or
+    --scheduler ADDRESS."""
+    from distributed import Client
 
-    from .executors import DaskExecutor
+    from .executors import DaskExecutor, local_cluster
 
     if args.scheduler:
         client = connect(args.scheduler)
         cluster = None
     else:
-        workers = args.workers or os.cpu_count() or 1
-        cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True, host="127.0.0.1",
-                               dashboard_address="127.0.0.1:0")
+        cluster = local_cluster(args.workers or os.cpu_count() or 1, dashboard=True)
         client = Client(cluster)
     print(f"dask: {len(client.scheduler_info()['workers'])} worker(s) at {client.scheduler.address}; "
           f"dashboard {client.dashboard_link}", file=sys.stderr)
     return DaskExecutor(client), client, cluster
 
 
+def _start_workers_early(args, drawing: bool) -> None:
+    """For a local cluster: its workers' imports begin now (:func:`~workflow.executors.start_worker_server`)."""
+    if not (args.serial or args.scheduler):
+        from .executors import start_worker_server
+
+        start_worker_server(drawing=drawing)
+
+
 def cmd_run(args) -> int:
+    _start_workers_early(args, drawing=not args.no_report)  # the report's figures are drawn on the workers
     from .config import ConfigError, RunConfig
     from .pipeline import run_analysis
 
@@ -270,6 +278,7 @@ def cmd_bench(args) -> int:
 
 
 def cmd_compare(args) -> int:
+    _start_workers_early(args, drawing=False)
     from .compare import run_comparison
     from .config import ConfigError, RunConfig
     from .pool import PoolError, load_pool

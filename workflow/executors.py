@@ -54,6 +54,52 @@ class SerialExecutor:
         return handle
 
 
+def start_worker_server(drawing: bool = False) -> bool:
+    """Start, now, the process that :func:`local_cluster`'s workers will be forked from, which imports the
+    task module (and, with ``drawing``, Matplotlib's Agg backend) once, for all of them: ~3 s of CPU on
+    a core this process leaves idle while it reads its configuration, where each worker would otherwise
+    import them itself once it has started. False where the platform has no forkserver (Windows)."""
+    import multiprocessing
+    import multiprocessing.forkserver
+    import os
+
+    import dask.config
+    import distributed  # noqa: F401  (its configuration's defaults)
+
+    if "forkserver" not in multiprocessing.get_all_start_methods():
+        return False
+    multiprocessing.forkserver.set_forkserver_preload(
+        ["distributed", "workflow.tasks"] + (["matplotlib.backends.backend_agg"] if drawing else [])
+        + ["workflow.fork_server"])
+    # the environment a nanny gives the workers it spawns (one BLAS thread, a common hash seed), in place
+    # before the server's imports, which the forked workers inherit
+    environ = {"PYTHONHASHSEED": "6640",  # distributed's seed, unless the user set one
+               **{k: str(v) for k, v in dask.config.get("distributed.nanny.pre-spawn-environ").items()}}
+    saved = dict(os.environ)
+    os.environ.update({k: v for k, v in environ.items() if k not in saved})
+    try:
+        multiprocessing.forkserver.ensure_running()
+    finally:
+        os.environ.clear()
+        os.environ.update(saved)
+    return True
+
+
+def local_cluster(n_workers: int, *, dashboard: bool = False):
+    """A ``LocalCluster`` of ``n_workers`` one-thread worker processes on 127.0.0.1, forked from the
+    process of :func:`start_worker_server` (started here if it is not running). A worker restarted
+    after a crash is forked from it as well."""
+    import dask
+    from distributed import LocalCluster
+
+    kwargs = dict(n_workers=n_workers, threads_per_worker=1, processes=True, host="127.0.0.1",
+                  dashboard_address="127.0.0.1:0" if dashboard else None)
+    if not start_worker_server():
+        return LocalCluster(**kwargs)
+    with dask.config.set({"distributed.worker.multiprocessing-method": "forkserver"}):
+        return LocalCluster(**kwargs)
+
+
 def log_progress(futures: list, label: str) -> None:
     """Progress for a log file or a batch job (stderr not a terminal): one line when the phase starts
     and one per tenth of its tasks, no carriage returns."""

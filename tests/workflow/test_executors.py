@@ -1,4 +1,5 @@
-"""The executors' warm-up: once on every worker of a cluster, not waited for; nothing in one process."""
+"""The executors' warm-up: once on every worker of a cluster, not waited for; nothing in one process. The
+local cluster's workers: forked from one process that imported the task module."""
 
 import os
 import time
@@ -62,3 +63,24 @@ def test_a_workers_warm_up_keeps_the_configuration_the_client_sent(monkeypatch):
     tasks.warm_up_run(other.to_json(), packed)  # not this configuration's: built here
     assert built == [9] and tasks.load_config(other.to_json()).hash == other.hash
     tasks.load_config.cache_clear()
+
+
+def _worker_state() -> tuple[bool, int, str | None]:
+    import sys
+
+    return "workflow.tasks" in sys.modules, os.getppid(), os.environ.get("OMP_NUM_THREADS")
+
+
+def test_local_cluster_workers_are_forked_from_one_process_that_imported_the_task_module():
+    """Every worker has the task module before its first task, and one parent that is not this process
+    (the fork server); its environment is a spawned worker's (one BLAS thread)."""
+    from distributed import Client
+
+    from workflow.executors import local_cluster, start_worker_server
+
+    assert start_worker_server()  # Linux has multiprocessing's forkserver
+    with local_cluster(2) as cluster, Client(cluster) as client:
+        states = list(client.run(_worker_state).values())
+    assert len(states) == 2 and all(imported and threads == "1" for imported, _, threads in states), states
+    parents = {parent for _, parent, _ in states}
+    assert len(parents) == 1 and os.getpid() not in parents, (parents, os.getpid())
