@@ -54,6 +54,12 @@ class SerialExecutor:
         return handle
 
 
+# what a worker of a run imports (measured: the modules new in a worker after a default run), and what
+# it imports to draw the report's figures (a pickled Figure, drawn by Agg into a PNG)
+WORKER_MODULES = ("workflow.tasks", "workflow.pipeline", "workflow.summary", "scipy.interpolate")
+DRAWING_MODULES = ("matplotlib.figure", "matplotlib.backends.backend_agg", "PIL.PngImagePlugin")
+
+
 def start_worker_server(drawing: bool = False) -> bool:
     """Start, now, the process that :func:`local_cluster`'s workers will be forked from, which imports the
     task module (and, with ``drawing``, Matplotlib's Agg backend) once, for all of them: ~3 s of CPU on
@@ -69,8 +75,7 @@ def start_worker_server(drawing: bool = False) -> bool:
     if "forkserver" not in multiprocessing.get_all_start_methods():
         return False
     multiprocessing.forkserver.set_forkserver_preload(
-        ["distributed", "workflow.tasks"] + (["matplotlib.backends.backend_agg"] if drawing else [])
-        + ["workflow.fork_server"])
+        ["distributed", *WORKER_MODULES] + (list(DRAWING_MODULES) if drawing else []) + ["workflow.fork_server"])
     # the environment a nanny gives the workers it spawns (one BLAS thread, a common hash seed), in place
     # before the server's imports, which the forked workers inherit
     environ = {"PYTHONHASHSEED": "6640",  # distributed's seed, unless the user set one
