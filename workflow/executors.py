@@ -61,10 +61,10 @@ DRAWING_MODULES = ("matplotlib.figure", "matplotlib.backends.backend_agg", "PIL.
 
 
 def start_worker_server(drawing: bool = False) -> bool:
-    """Start, now, the process that :func:`local_cluster`'s workers will be forked from, which imports the
-    task module (and, with ``drawing``, Matplotlib's Agg backend) once, for all of them: ~3 s of CPU on
-    a core this process leaves idle while it reads its configuration, where each worker would otherwise
-    import them itself once it has started. False where the platform has no forkserver (Windows)."""
+    """Start, now, the process that :func:`local_cluster`'s workers will be forked from, which imports
+    :data:`WORKER_MODULES` (and, with ``drawing``, :data:`DRAWING_MODULES`) once, for all of them: ~3 s
+    of CPU on a core this process leaves idle while it reads its configuration, where each worker would
+    otherwise import them itself once started. False where the platform has no forkserver (Windows)."""
     import multiprocessing
     import multiprocessing.forkserver
     import os
