@@ -112,7 +112,7 @@ def run_comparison(pool: Pool, path: str | Path, executor, log: Callable[[str], 
                 continue
             stores[d.name] = design_store(root, d)
             records[d.name] = RunRecord()
-            tasks[d.name] = integration_tasks(d.config, stores[d.name], records[d.name], lambda m, n=d.name: None)
+            tasks[d.name] = list(integration_tasks(d.config, stores[d.name], records[d.name], lambda m, n=d.name: None))
         todo = sum(len(v) for v in tasks.values())
         log(f"integrations: {todo} chunks to compute for {sum(1 for v in tasks.values() if v)} of "
             f"{len(tasks)} designs")

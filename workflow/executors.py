@@ -10,7 +10,7 @@ import sys
 import threading
 import uuid
 from concurrent.futures import ThreadPoolExecutor
-from typing import Any, Callable, Sequence
+from typing import Any, Callable, Iterable, Sequence
 
 
 class SerialExecutor:
@@ -18,8 +18,8 @@ class SerialExecutor:
 
     threads: int | None = None
 
-    def map(self, fn: Callable, args: Sequence[tuple], label: str = "") -> list[Any]:
-        out = []
+    def map(self, fn: Callable, args: Iterable[tuple], label: str = "") -> list[Any]:
+        args, out = list(args), []
         tty = sys.stderr.isatty()
         if label and args and not tty:
             print(f"{label}: 0/{len(args)} tasks", file=sys.stderr, flush=True)
@@ -92,8 +92,9 @@ def start_worker_server(drawing: bool = False) -> bool:
 
 def local_cluster(n_workers: int, *, dashboard: bool = False):
     """A ``LocalCluster`` of ``n_workers`` one-thread worker processes on 127.0.0.1, forked from the
-    process of :func:`start_worker_server` (started here if it is not running). A worker restarted
-    after a crash is forked from it as well."""
+    process of :func:`start_worker_server` (started here if it is not running). A worker that the nanny
+    restarts after a crash is spawned, as by default (the method is set for this call only, not for the
+    caller's other clusters)."""
     import dask
     from distributed import LocalCluster
 
@@ -131,14 +132,16 @@ class DaskExecutor:
     def threads(self) -> int:
         return 1
 
-    def map(self, fn: Callable, args: Sequence[tuple], label: str = "") -> list[Any]:
+    def map(self, fn: Callable, args: Iterable[tuple], label: str = "") -> list[Any]:
+        """fn(*a) for each ``a`` of ``args``, in order; each task is submitted as ``args`` yields it (a
+        generator may prepare the next ones while the first run)."""
         from distributed import progress
 
-        if not args:
-            return []
         batch = uuid.uuid4().hex  # keys unique to this call: a finished call's keys are never reused
         futures = [self.client.submit(fn, *a, threads=1, retries=self.retries, pure=False,
                                       key=f"{label or fn.__name__}-{k}-{batch}") for k, a in enumerate(args)]
+        if not futures:
+            return []
         bar = threading.current_thread() is threading.main_thread()  # one bar at a time: see together()
         if self.show_progress and label and bar and sys.stderr.isatty():
             print(f"{label}:", file=sys.stderr)

@@ -12,6 +12,7 @@ import hashlib
 import json
 import time
 import warnings
+from collections.abc import Iterator
 from dataclasses import dataclass, field
 from importlib.metadata import PackageNotFoundError, version
 from pathlib import Path
@@ -68,8 +69,9 @@ def open_store(config: RunConfig, store_path: str | Path) -> Store:
     return Store.open_or_create(store_path, config.data, config.hash, package_version())
 
 
-def prepare_store(config: RunConfig, store: Store) -> None:
-    """The reference group and the templates of every sample group, before any compute."""
+def prepare_store(config: RunConfig, store: Store) -> Iterator[str]:
+    """The reference group, then the template of each sample group, each group's name yielded as soon as
+    its template exists: the simulation groups first, P_b last (its Latin hypercube imports scipy.stats)."""
     d, schema = config.description, config.schema
     t = d.t_eval
     s = config["sampling"]
@@ -80,16 +82,19 @@ def prepare_store(config: RunConfig, store: Store) -> None:
             "p_hat": d.box.nominal, "p_lower": d.box.lower, "p_upper": d.box.upper}, t),
             attrs={"problem": json.dumps(d.describe())})
     T, n = len(t), d.sizes
-    per_chunk = {f"S_{sym}_chunk_{side}": (T, n[dim], n["param"]) for sym, dim in SYMBOLS for side in ("lower", "upper")}
-    store.init_sample_group(schema, "samples", latin_hypercube(d.box, s["samples"], s["seed"]), t, s["chunk_size"],
-                            {"x": (T, n["state"]), "S_x": (T, n["state"], n["param"]), **per_chunk})
     sim = {"x": (T, n["state"]), "y": (T, n["output"]), "u": (T, n["input"])}
     if s["validation_samples"]:
         store.init_sample_group(schema, "validation",
                                 uniform_samples(d.box, s["validation_samples"], s["validation_seed"]),
                                 t, s["simulation_chunk_size"], sim)
+        yield "validation"
     if s["corners"]:
         store.init_sample_group(schema, "corners", d.box.corners(), t, s["simulation_chunk_size"], sim)
+        yield "corners"
+    per_chunk = {f"S_{sym}_chunk_{side}": (T, n[dim], n["param"]) for sym, dim in SYMBOLS for side in ("lower", "upper")}
+    store.init_sample_group(schema, "samples", latin_hypercube(d.box, s["samples"], s["seed"]), t, s["chunk_size"],
+                            {"x": (T, n["state"]), "S_x": (T, n["state"], n["param"]), **per_chunk})
+    yield "samples"
 
 
 def sample_groups(config: RunConfig) -> list[str]:
@@ -241,30 +246,33 @@ def run_analysis(config: RunConfig, store_path: str | Path, executor, log=print)
         return _run_analysis(config, store, executor, log)
 
 
-def integration_tasks(config: RunConfig, store: Store, record: RunRecord, log) -> list[tuple]:
-    """The sample-chunk tasks (:func:`~workflow.tasks.run_chunk`) that the store lacks, after its templates."""
+def integration_tasks(config: RunConfig, store: Store, record: RunRecord, log) -> Iterator[tuple]:
+    """The sample-chunk tasks (:func:`~workflow.tasks.run_chunk`) that the store lacks, each group's as soon
+    as its template exists (:func:`prepare_store`): an executor that submits as it iterates starts the
+    simulation groups' tasks while P_b's template is made (~1 s of the client's, before any task ran)."""
     start = time.perf_counter()
     config.description  # the system's reference (for STS: its table and the Riccati solve), timed here
-    prepare_store(config, store)
-    record.phase("reference and LQR", start)
-    groups = sample_groups(config)
-    pending = pending_chunks(store, groups)
-    record.computed_chunks = pending
-    n_total = sum(store.group_attrs(g)["n_chunks"] for g in groups)
-    n_todo = sum(len(v) for v in pending.values())
-    log(f"integrations: {n_todo} of {n_total} chunks to compute " + ", ".join(f"{g}: {len(v)}" for g, v in pending.items()))
+    pending: dict[str, list[int]] = {}
     # The simulation chunks (512 samples, ~1.5 s each on the STS system) before the sensitivity chunks (50, ~0.6 s):
     # the short tasks last, so that the workers finish together (measured: ~0.7 s of one idle worker at the end).
-    order = sorted(pending, key=lambda g: g == "samples")
-    return [(str(store.path), config.to_json(), g, c) for g in order for c in pending[g]]
+    for group in prepare_store(config, store):
+        pending.update(pending_chunks(store, [group]))
+        if group == "samples":  # the last one: every count is known
+            record.phase("reference and LQR", start)
+            groups = sample_groups(config)
+            record.computed_chunks = {g: pending[g] for g in groups}
+            n_total = sum(store.group_attrs(g)["n_chunks"] for g in groups)
+            log(f"integrations: {sum(len(v) for v in pending.values())} of {n_total} chunks to compute "
+                + ", ".join(f"{g}: {len(pending[g])}" for g in groups))
+        yield from ((str(store.path), config.to_json(), group, c) for c in pending[group])
 
 
 def _run_analysis(config: RunConfig, store: Store, executor, log) -> RunRecord:
     record = RunRecord()
     executor.warm_up(warm_up_run, config.to_json(), packed_config(config))
-    tasks = integration_tasks(config, store, record, log)
-    start = time.perf_counter()
-    record.task_summaries = executor.map(run_chunk, tasks, label="integrations")
+    start = time.perf_counter()  # the integrations' phase includes P_b's template, made while they start
+    record.task_summaries = executor.map(run_chunk, integration_tasks(config, store, record, log),
+                                         label="integrations")
     record.phase("integrations", start)
     return derived_groups(config, store, executor, record, log)
 

@@ -84,3 +84,28 @@ def test_local_cluster_workers_are_forked_from_one_process_that_imported_the_tas
     assert len(states) == 2 and all(imported and threads == "1" for imported, _, threads in states), states
     parents = {parent for _, parent, _ in states}
     assert len(parents) == 1 and os.getpid() not in parents, (parents, os.getpid())
+
+
+def test_a_forked_worker_that_dies_is_replaced_and_the_cluster_goes_on():
+    """A killed worker (SIGKILL, certain) is restarted by its nanny, spawned from this process, and runs
+    the next task."""
+    import signal
+
+    from distributed import Client
+
+    from workflow.executors import local_cluster
+
+    with local_cluster(1) as cluster, Client(cluster) as client:
+        (pid,) = client.run(os.getpid).values()
+        os.kill(pid, signal.SIGKILL)
+        deadline = time.time() + 60
+        pids: set = set()
+        while time.time() < deadline and (not pids or pid in pids):
+            time.sleep(0.2)
+            try:
+                pids = set(client.run(os.getpid).values())
+            except Exception:  # between the death and the new worker's registration
+                pids = set()
+        (state,) = client.run(_worker_state).values()
+        assert client.submit(sum, [1, 2, 3]).result(timeout=60) == 6
+    assert pid not in pids and state[1] == os.getpid(), (pid, pids, state)
