@@ -3,7 +3,7 @@ batched sensitivity integration, sampled bounds, Proposition 1, falsification, t
 loop, validation, a sound bound) and, under ``sts_core.systems``, the systems plugged into it
 (``sts``: the paper's model; ``pendulum``). NumPy in, NumPy out; no I/O, no Dask."""
 
-from .bounds import sampled_bounds, widen_bounds
+from .bounds import combine_bounds, sampled_bounds
 from .description import Components, ProblemDescription
 from .falsification import Falsification, LocalSearchResult, falsification_cost, falsify, local_search
 from .overapprox import OverApproximation, distinct_vertices, over_approximate, proposition1, vertex_parameters
@@ -27,6 +27,7 @@ __all__ = [
     "Solution",
     "Status",
     "Witnesses",
+    "combine_bounds",
     "containment",
     "distinct_vertices",
     "falsification_cost",
@@ -41,6 +42,5 @@ __all__ = [
     "sampled_bounds",
     "uniform_samples",
     "vertex_parameters",
-    "widen_bounds",
     "witnesses",
 ]

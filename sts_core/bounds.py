@@ -1,4 +1,5 @@
-"""Sampled sensitivity bounds (`eq:SamplingApproach`) and their widening by falsification.
+"""Sampled sensitivity bounds (`eq:SamplingApproach`), and those of a union of sample sets (the
+falsification widens the bounds with each set it finds).
 
     S̄_ij(t) = max_{p ∈ P} S_ij(t; p),   S̲_ij(t) = min_{p ∈ P} S_ij(t; p)
 
@@ -74,23 +75,6 @@ def sampled_bounds(S: Any, axis: int | str = 0, *, check: bool = True) -> tuple[
     if check:
         lower, upper = _checked(lower, "lower"), _checked(upper, "upper")
     return lower, upper
-
-
-def widen_bounds(S_lower: np.ndarray, S_upper: np.ndarray, S: np.ndarray, axis: int | None = 0
-                 ) -> tuple[np.ndarray, np.ndarray]:
-    """New bounds = elementwise min/max of the old bounds and the sensitivities ``S`` (falsification).
-
-    ``S`` has a sample axis ``axis`` (or ``axis=None`` for one sensitivity of the bounds' shape); NaN
-    entries of ``S`` (failed samples) leave the bounds unchanged.
-    """
-    S = np.asarray(S, dtype=float)
-    if axis is not None:
-        if S.shape[axis] == 0:
-            return np.array(S_lower, dtype=float), np.array(S_upper, dtype=float)
-        lo, up = np.fmin.reduce(S, axis=axis), np.fmax.reduce(S, axis=axis)
-    else:
-        lo = up = S
-    return np.fmin(S_lower, lo), np.fmax(S_upper, up)
 
 
 def combine_bounds(parts: Iterable[tuple[np.ndarray, np.ndarray]], *, check: bool = True

@@ -80,13 +80,13 @@ def start_worker_server(drawing: bool = False) -> bool:
     # before the server's imports, which the forked workers inherit
     environ = {"PYTHONHASHSEED": "6640",  # distributed's seed, unless the user set one
                **{k: str(v) for k, v in dask.config.get("distributed.nanny.pre-spawn-environ").items()}}
-    saved = dict(os.environ)
-    os.environ.update({k: v for k, v in environ.items() if k not in saved})
+    added = {k: v for k, v in environ.items() if k not in os.environ}
+    os.environ.update(added)
     try:
         multiprocessing.forkserver.ensure_running()
     finally:
-        os.environ.clear()
-        os.environ.update(saved)
+        for k in added:
+            del os.environ[k]
     return True
 
 

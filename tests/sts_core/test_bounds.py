@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from sts_core.bounds import sampled_bounds, widen_bounds
+from sts_core.bounds import combine_bounds, sampled_bounds
 
 da = pytest.importorskip("dask.array")
 xr = pytest.importorskip("xarray")
@@ -54,17 +54,15 @@ def test_entry_without_any_finite_sample_is_refused(S):
         sampled_bounds(S, "sample")
 
 
-def test_widen_bounds():
+def test_bounds_widened_by_new_sensitivities_keep_the_old_where_these_are_nan():
     lo, up = np.zeros((2, 2)), np.ones((2, 2))
     new = np.array([[[-1.0, 0.5], [np.nan, 2.0]]])
-    wl, wu = widen_bounds(lo, up, new)
+    wl, wu = combine_bounds([(lo, up), sampled_bounds(new, check=False)])
     np.testing.assert_array_equal(wl, [[-1.0, 0.0], [0.0, 0.0]])
     np.testing.assert_array_equal(wu, [[1.0, 1.0], [1.0, 2.0]])
 
 
 def test_bounds_combined_part_by_part_equal_the_whole():
-    from sts_core.bounds import combine_bounds
-
     rng = np.random.default_rng(8)
     S = rng.normal(size=(30, 5, 3, 2))
     S[:10, 0, 0, 0] = np.nan  # no finite sample in the first part at this entry: the others decide
