@@ -38,6 +38,9 @@ from .system import ParametricSystem
 from .tableaux import TABLEAUX, Tableau
 
 
+ERROR_CONTROL = ("state", "all")  # the components the step-size control measures: x, or x and S
+
+
 class Status(IntEnum):
     SUCCESS = 0
     NONFINITE = 1
@@ -60,10 +63,9 @@ def _stage_state_one(i, Y, K, coeffs, n_stages, h, out):
 
 
 @njit(cache=True)
-def _error_norm_one(i, Y, Y_new, K, e5, e3, use_e3, h, rtol, atol, out):
-    """Error norm of sample i (RMS over components, scaled by atol + rtol max(|Y|, |Y_new|)); DOP853's
-    combined 5th/3rd-order estimate when use_e3; inf where non-finite."""
-    n_c = Y.shape[1]
+def _error_norm_one(i, Y, Y_new, K, e5, e3, use_e3, h, rtol, atol, n_c, out):
+    """Error norm of sample i (RMS over its first n_c components, scaled by atol + rtol max(|Y|, |Y_new|));
+    DOP853's combined 5th/3rd-order estimate when use_e3; inf where non-finite."""
     s5 = 0.0
     s3 = 0.0
     for c in range(n_c):
@@ -100,15 +102,15 @@ def _stage_state_serial(Y, K, coeffs, n_stages, h, out):
 
 
 @njit(parallel=True, cache=True)
-def _error_norms_parallel(Y, Y_new, K, e5, e3, use_e3, h, rtol, atol, out):
+def _error_norms_parallel(Y, Y_new, K, e5, e3, use_e3, h, rtol, atol, n_c, out):
     for i in prange(Y.shape[0]):
-        _error_norm_one(i, Y, Y_new, K, e5, e3, use_e3, h, rtol, atol, out)
+        _error_norm_one(i, Y, Y_new, K, e5, e3, use_e3, h, rtol, atol, n_c, out)
 
 
 @njit(cache=True)
-def _error_norms_serial(Y, Y_new, K, e5, e3, use_e3, h, rtol, atol, out):
+def _error_norms_serial(Y, Y_new, K, e5, e3, use_e3, h, rtol, atol, n_c, out):
     for i in range(Y.shape[0]):
-        _error_norm_one(i, Y, Y_new, K, e5, e3, use_e3, h, rtol, atol, out)
+        _error_norm_one(i, Y, Y_new, K, e5, e3, use_e3, h, rtol, atol, n_c, out)
 
 
 # A system may give its batch right-hand sides as C callbacks, ``system.compiled_stages = (rhs,
@@ -124,9 +126,11 @@ STAGE_BLOCK = 16  # samples per block of the threaded compiled step
 
 
 @njit(cache=True)
-def _attempt_block(lo, hi, rhs, Y, K, P, table, a, b, n_s, h, e5, e3, use_e3, rtol, atol, first, Yi, Y_new, err):
+def _attempt_block(lo, hi, rhs, Y, K, P, table, a, b, n_s, h, e5, e3, use_e3, rtol, atol, n_c, first, Yi, Y_new,
+                   err):
     """Samples lo..hi-1: stage 0 when ``first``, stages 1..n_s-1, y_new, its stage f(t+h, y_new) and the
-    error norm. K is (n_s + 1, n, width); ``table`` (n_s + 1, m) the schedule at the stage times, one row per stage."""
+    error norm over the first n_c components. K is (n_s + 1, n, width); ``table`` (n_s + 1, m) the schedule at the
+    stage times, one row per stage."""
     m = hi - lo
     if first:
         rhs(m, Y[lo:hi].ctypes, P[lo:hi].ctypes, table[0].ctypes, K[0, lo:hi].ctypes)
@@ -138,21 +142,21 @@ def _attempt_block(lo, hi, rhs, Y, K, P, table, a, b, n_s, h, e5, e3, use_e3, rt
         _stage_state_one(r, Y, K, b, n_s, h, Y_new)
     rhs(m, Y_new[lo:hi].ctypes, P[lo:hi].ctypes, table[n_s].ctypes, K[n_s, lo:hi].ctypes)
     for r in range(lo, hi):
-        _error_norm_one(r, Y, Y_new, K, e5, e3, use_e3, h, rtol, atol, err)
+        _error_norm_one(r, Y, Y_new, K, e5, e3, use_e3, h, rtol, atol, n_c, err)
 
 
 @njit(parallel=True, cache=True)
-def _attempt_parallel(rhs, Y, K, P, table, a, b, n_s, h, e5, e3, use_e3, rtol, atol, first, Yi, Y_new, err):
+def _attempt_parallel(rhs, Y, K, P, table, a, b, n_s, h, e5, e3, use_e3, rtol, atol, n_c, first, Yi, Y_new, err):
     n = Y.shape[0]
     for j in prange((n + STAGE_BLOCK - 1) // STAGE_BLOCK):
         _attempt_block(j * STAGE_BLOCK, min(n, (j + 1) * STAGE_BLOCK), rhs, Y, K, P, table, a, b, n_s, h, e5, e3,
-                       use_e3, rtol, atol, first, Yi, Y_new, err)
+                       use_e3, rtol, atol, n_c, first, Yi, Y_new, err)
 
 
 @njit(cache=True)
-def _attempt_serial(rhs, Y, K, P, table, a, b, n_s, h, e5, e3, use_e3, rtol, atol, first, Yi, Y_new, err):
-    _attempt_block(0, Y.shape[0], rhs, Y, K, P, table, a, b, n_s, h, e5, e3, use_e3, rtol, atol, first, Yi, Y_new,
-                   err)
+def _attempt_serial(rhs, Y, K, P, table, a, b, n_s, h, e5, e3, use_e3, rtol, atol, n_c, first, Yi, Y_new, err):
+    _attempt_block(0, Y.shape[0], rhs, Y, K, P, table, a, b, n_s, h, e5, e3, use_e3, rtol, atol, n_c, first, Yi,
+                   Y_new, err)
 
 
 # A system that also gives its schedule as a C callback, ``system.compiled_schedule = (schedule, data,
@@ -166,7 +170,7 @@ SCHEDULE = types.void(types.int64, types.CPointer(types.float64), types.CPointer
 
 @njit(cache=True)
 def _integrate_compiled(rhs, schedule, sched_data, row_width, Ya, pa, t_eval, a, b, stage_times, e5, e3, use_e3, n_s,
-                        exponent, rtol, atol, h, h_min, max_steps, out, status):
+                        exponent, rtol, atol, n_c, h, h_min, max_steps, out, status):
     """The step loop of :func:`integrate` for compiled stages and schedule, one thread: the same operations
     in the same order (the same bits). ``Ya`` (n, width) the initial states, ``out`` (n, T, width) with its
     first time filled, ``status`` (n,) all SUCCESS; returns (n_steps, n_rejected, n_rhs). (A threaded
@@ -196,8 +200,8 @@ def _integrate_compiled(rhs, schedule, sched_data, row_width, Ya, pa, t_eval, a,
         for k in range(n_s + 1):
             times[k] = t + stage_times[k] * h_step
         schedule(n_s + 1, times.ctypes, sched_data.ctypes, flat.ctypes)
-        _attempt_serial(rhs, Ya, Ka, pa, flat, a, b, n_s, h_step, e5, e3, use_e3, rtol, atol, not have_k1, Yi, Y_new,
-                        err)
+        _attempt_serial(rhs, Ya, Ka, pa, flat, a, b, n_s, h_step, e5, e3, use_e3, rtol, atol, n_c, not have_k1, Yi,
+                        Y_new, err)
         n_rhs += n_s + (0 if have_k1 else 1)
         have_k1 = True
         m = active.shape[0]
@@ -319,6 +323,7 @@ def integrate(
     rtol: float = 1e-8,
     atol: float = 1e-10,
     method: str = "dop853",
+    error_control: str = "state",
     y0: np.ndarray | None = None,
     first_step: float = 1e-4,
     max_steps: int = 200_000,
@@ -327,9 +332,14 @@ def integrate(
     """Integrate φ (and S when ``sensitivities``) for every row of ``p`` (n, n_p), output at ``t_eval``.
 
     ``t_eval[0]`` is t0, where x = system.x0 and S = 0 unless ``y0`` (n, n_x [+ n_x·n_p]) gives the
-    initial [x, vec(S)] of each sample (S row-major). Tolerances apply to every component of x and of S:
-    |error| ≤ atol + rtol·|value| in the RMS norm of each sample. ``progress(t)`` is called at each
-    output time reached.
+    initial [x, vec(S)] of each sample (S row-major). The tolerances, |error| ≤ atol + rtol·|value| in the
+    RMS norm of each sample, apply to the components of x (``error_control="state"``) or of x and S
+    (``"all"``). With "state", S is integrated on the steps that x's error chose: it is then the
+    derivative of the computed x with respect to p (internal numerical differentiation, Bock 1981)
+    rather than a separately controlled solution; on the STS closed loop it halves the cost of a
+    sensitivity integration (808 steps for 50 samples, against 1,082 and 157 rejected with "all") and its
+    over-approximations stay within 1.3e-7 of their width of the independent path (5.3e-8 with "all";
+    `workflow.accuracy`). ``progress(t)`` is called at each output time reached.
     """
     p = np.atleast_2d(np.asarray(p, dtype=float))
     t_eval = np.asarray(t_eval, dtype=float)
@@ -339,6 +349,8 @@ def integrate(
         raise ValueError(f"rtol/atol: need 0 < rtol < 1 and atol > 0, got rtol={rtol}, atol={atol}")
     if method not in TABLEAUX:
         raise ValueError(f"method: expected one of {sorted(TABLEAUX)}, got {method!r}")
+    if error_control not in ERROR_CONTROL:
+        raise ValueError(f"error_control: expected one of {list(ERROR_CONTROL)}, got {error_control!r}")
     tab: Tableau = TABLEAUX[method]
     n_s = tab.stages
     stage_times = np.append(tab.c, 1.0)
@@ -348,6 +360,7 @@ def integrate(
     if p.shape[1] != n_p:
         raise ValueError(f"p: expected parameter vectors of length {n_p}, got shape {p.shape}")
     width = n_x + (n_x * n_p if sensitivities else 0)
+    n_c = n_x if error_control == "state" else width  # the components in the error norm (leading ones)
     out = np.full((n, t_eval.size, width), np.nan)
     status = np.full(n, Status.SUCCESS, dtype=np.int8)
 
@@ -370,7 +383,7 @@ def integrate(
         schedule_c, data, row_width = compiled_schedule
         counts = _integrate_compiled(rhs_c, schedule_c,
                                      np.ascontiguousarray(data, dtype=float), int(row_width), Ya, pa, t_eval, a_rows,
-                                     tab.b, stage_times, tab.e5, e3, tab.e3 is not None, n_s, exponent, rtol, atol, h,
+                                     tab.b, stage_times, tab.e5, e3, tab.e3 is not None, n_s, exponent, rtol, atol, n_c, h,
                                      h_min, int(max_steps), out, status)
         return _solution(t_eval, out, n_x, n_p, sensitivities, status, *(int(c) for c in counts))
     n_steps = n_rejected = n_rhs = 0
@@ -392,7 +405,7 @@ def integrate(
                                     for s in system.schedule(t + stage_times * h_step)], axis=1))
             attempt = _attempt_parallel if len(Ya) >= PARALLEL_MIN_BATCH else _attempt_serial
             attempt(rhs_c, Ya, Ka, pa, flat, a_rows, tab.b, n_s, h_step, tab.e5, e3, tab.e3 is not None, rtol, atol,
-                    not have_k1, Yi, Y_new, err_norm)
+                    n_c, not have_k1, Yi, Y_new, err_norm)
             n_rhs += n_s + (not have_k1)
             have_k1 = True
         else:
@@ -407,7 +420,7 @@ def integrate(
             _stage_state(Ya, Ka, tab.b, n_s, h_step, Y_new)
             Ka[n_s] = _stage(system, tuple(s[n_s] for s in sched), Y_new, pa, n_x, n_p, sensitivities)
             n_rhs += n_s
-            _error_norms(Ya, Y_new, Ka, tab.e5, e3, tab.e3 is not None, h_step, rtol, atol, err_norm)
+            _error_norms(Ya, Y_new, Ka, tab.e5, e3, tab.e3 is not None, h_step, rtol, atol, n_c, err_norm)
         keep = np.isfinite(err_norm) & np.all(np.isfinite(Ka[n_s]), axis=1)
         worst = float(err_norm[keep].max()) if keep.any() else 0.0
         if not keep.all():

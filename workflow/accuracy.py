@@ -20,7 +20,7 @@ import time
 import numpy as np
 from scipy.integrate import solve_ivp
 
-from sts_core import integrate, latin_hypercube
+from sts_core import latin_hypercube
 from sts_core.bounds import sampled_bounds
 from sts_core.overapprox import over_approximate
 from sts_core.systems.sts.closed_loop import STSClosedLoop
@@ -29,6 +29,7 @@ from sts_core.systems.sts.closed_forms import compiled_com_values
 
 from .config import RunConfig
 from .pipeline import systems
+from .tasks import simulate
 
 STEP = 1e-30  # complex step: no subtractive cancellation, so any tiny step is exact to round-off
 
@@ -36,15 +37,13 @@ STEP = 1e-30  # complex step: no subtractive cancellation, so any tiny step is e
 def fast_over_approximation(config: RunConfig, P: np.ndarray) -> dict[str, np.ndarray]:
     """The pipeline's path: batched integration, the description's stacking, sampled bounds
     (`eq:SamplingApproach`) and Proposition 1 for [x; y; u]: {"S_lower", "S_upper", "lower", "upper"}."""
-    d, integ = config.description, config["integration"]
-    t = d.t_eval
-    sol = integrate(d.system, P, t, rtol=integ["rtol"], atol=integ["atol"])
+    d = config.description
+    sol = simulate(config, P, True)
     S = d.stacked_sensitivities(sol.x, sol.S_x, P)
     S_lower, S_upper = (np.asarray(b) for b in sampled_bounds(S, 0))
 
     def evaluate(vertices: np.ndarray) -> np.ndarray:
-        x = integrate(d.system, vertices, t, sensitivities=False, rtol=integ["rtol"], atol=integ["atol"]).x
-        return d.values(x, vertices)
+        return d.values(simulate(config, vertices, False).x, vertices)
 
     oa = over_approximate(S_lower, S_upper, d.box.lower, d.box.upper, evaluate)
     return {"S_lower": S_lower, "S_upper": S_upper, "lower": oa.lower, "upper": oa.upper, "vertices": oa.n_vertices}
@@ -143,7 +142,8 @@ def accuracy_check(config: RunConfig, n_samples: int = 8, rtol: float = 1e-12, a
     t_ref = time.perf_counter() - start
     floor = 1e-3
     out: dict = {"samples": n_samples,
-                 "fast_path": {"rtol": integ["rtol"], "atol": integ["atol"], "seconds": round(t_fast, 2),
+                 "fast_path": {"rtol": integ["rtol"], "atol": integ["atol"], "error_control": integ["error_control"],
+                               "seconds": round(t_fast, 2),
                                "what": "batched DOP853 with compiled kernels and step, the description's stacking, "
                                        "sts_core.overapprox"},
                  "reference_path": {"rtol": rtol, "atol": atol, "seconds": round(t_ref, 2),

@@ -24,6 +24,7 @@ from typing import Any, Callable
 import numpy as np
 
 from sts_core.description import ProblemDescription
+from sts_core.sensitivity import ERROR_CONTROL
 from storage.schema import Schema
 
 DEFAULTS_FILE = "data/paper.toml"
@@ -232,6 +233,9 @@ def _validate(cfg: dict) -> tuple[dict, ProblemDescription]:
         raise ConfigError(f"integration.method: expected \"dop853\" or \"dopri5\", got {cfg['integration']['method']!r}")
     for key in ("rtol", "atol"):
         _number(cfg, "integration", key, positive=True)
+    if cfg["integration"]["error_control"] not in ERROR_CONTROL:
+        raise ConfigError(f"integration.error_control: expected one of {', '.join(map(repr, ERROR_CONTROL))}, got "
+                          f"{cfg['integration']['error_control']!r}")
     description = plugin_for(cfg["problem"]["system"]).build(cfg)  # every model-side check, naming its key
     n_p = len(description.parameters)
     if cfg["sampling"]["corners"] and n_p > MAX_CORNER_PARAMS:

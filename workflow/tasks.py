@@ -74,11 +74,17 @@ def limit_threads(n: int | None) -> None:
     numba.set_num_threads(max(1, min(n or numba.config.NUMBA_NUM_THREADS, numba.config.NUMBA_NUM_THREADS)))
 
 
-def simulate(config: RunConfig, p: np.ndarray, sensitivities: bool):
-    d = config.description
+def integration_options(config: RunConfig) -> dict:
+    """The keyword arguments of :func:`sts_core.integrate` from the ``[integration]`` section."""
     integ = config["integration"]
-    return integrate(d.system, p, d.t_eval, sensitivities=sensitivities, rtol=integ["rtol"],
-                     atol=integ["atol"], method=integ["method"])
+    return {k: integ[k] for k in ("rtol", "atol", "method", "error_control")}
+
+
+def simulate(config: RunConfig, p: np.ndarray, sensitivities: bool, t_eval: np.ndarray | None = None):
+    """The closed loop (and its sensitivities) at parameters p on the description's grid or ``t_eval``."""
+    d = config.description
+    return integrate(d.system, p, d.t_eval if t_eval is None else t_eval, sensitivities=sensitivities,
+                     **integration_options(config))
 
 
 def outputs_and_inputs(config: RunConfig, x: np.ndarray, p: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -138,14 +144,12 @@ def compile_kernels(config: RunConfig) -> dict[str, float]:
     threads = numba.get_num_threads()
     d = config.description
     short = d.t_eval[:3]
-    integ = config["integration"]
     out = {}
     for label, n, k in (("one thread", 1, 1), ("all threads", PARALLEL_MIN_BATCH, threads)):
         numba.set_num_threads(k)
         begin = time.perf_counter()
         for sensitivities in (False, True):
-            integrate(d.system, np.tile(d.box.nominal, (n, 1)), short, sensitivities=sensitivities, rtol=integ["rtol"],
-                      atol=integ["atol"], method=integ["method"])
+            simulate(config, np.tile(d.box.nominal, (n, 1)), sensitivities, short)
         out[label] = round(time.perf_counter() - begin, 3)
     numba.set_num_threads(threads)
     from sts_core.validation import containment, witnesses  # the checks' and the report's passes

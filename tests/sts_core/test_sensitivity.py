@@ -48,8 +48,14 @@ def _scipy_reference(cl, p, t_eval, y0):
     return sol.y.T
 
 
-@pytest.mark.parametrize("method", ["dop853", "dopri5"])
-def test_batched_integrator_matches_solve_ivp(problem, method):
+# The largest error in S relative to each component's scale, measured at rtol 1e-8 over both windows: with
+# error_control "all" 2.9e-8 (DOP853) and 2.1e-7 (Dormand–Prince 5(4)); with "state", where S follows x's
+# steps (44 and 106 steps in the windows against 57 and 145), 2.7e-7 and 2.6e-6. In x: at most 6e-9.
+S_LIMIT = {("dop853", "all"): 2e-7, ("dopri5", "all"): 2e-6, ("dop853", "state"): 2e-6, ("dopri5", "state"): 1e-5}
+
+
+@pytest.mark.parametrize("method, error_control", sorted(S_LIMIT))
+def test_batched_integrator_matches_solve_ivp(problem, method, error_control):
     """Two windows of the horizon, each from a common initial state: the start, and the end with the
     terminal layer of the gain. (The whole horizon at rtol 1e-11 takes minutes in SciPy; measured
     once for the note of issue 2: DOP853 at rtol 1e-8 agrees to 6e-11 in x and 7e-8 in S, relative
@@ -58,16 +64,31 @@ def test_batched_integrator_matches_solve_ivp(problem, method):
     P = latin_hypercube(problem.box, 3, 11)
     t = problem.t_eval
     for window in (t[:21], t[-21:]):
-        start = integrate(cl, P, t[t <= window[0]], rtol=1e-10, atol=1e-12) if window[0] > 0 else None
+        start = (integrate(cl, P, t[t <= window[0]], rtol=1e-10, atol=1e-12, error_control="all")
+                 if window[0] > 0 else None)
         y0 = (np.concatenate([cl.x0, np.zeros(72)])[None].repeat(3, 0) if start is None else
               np.concatenate([start.x[:, -1], start.S_x[:, -1].reshape(3, -1)], axis=1))
-        sol = integrate(cl, P, window, y0=y0, rtol=problem.rtol, atol=problem.atol, method=method)
+        sol = integrate(cl, P, window, y0=y0, rtol=problem.rtol, atol=problem.atol, method=method,
+                        error_control=error_control)
         assert np.all(sol.status == Status.SUCCESS)
         ref = _scipy_reference(cl, P[1], window, y0[1])
         ours = np.concatenate([sol.x[1], sol.S_x[1].reshape(len(window), -1)], axis=1)
         rel = np.abs(ours - ref) / np.abs(ref).max(axis=0).clip(1e-12)
         assert rel[:, :6].max() < 1e-7, rel[:, :6].max()
-        assert rel.max() < 2e-6, rel.max()
+        assert rel.max() < S_LIMIT[method, error_control], rel.max()
+
+
+def test_error_control_of_the_state_alone_takes_fewer_steps_and_rejects_a_bad_value(problem):
+    """S on x's steps: fewer steps than with S's error controlled too; a bad value is refused by name."""
+    cl = problem.closed_loop
+    P = latin_hypercube(problem.box, 3, 11)
+    t = problem.t_eval[:21]
+    state, both = (integrate(cl, P, t, error_control=e) for e in ("state", "all"))
+    assert state.n_steps + state.n_rejected < both.n_steps + both.n_rejected
+    x_only = integrate(cl, P, t, sensitivities=False)
+    assert (state.n_steps, state.n_rejected) == (x_only.n_steps, x_only.n_rejected)  # the same control
+    with pytest.raises(ValueError, match="error_control: expected one of \\['state', 'all'\\], got 'S'"):
+        integrate(cl, P, t, error_control="S")
 
 
 def test_sensitivities_match_finite_differences_of_trajectories(problem):

@@ -39,6 +39,8 @@ def test_bad_arguments_are_refused_before_any_work(tmp_path):
         analyse(PENDULUM, tmp_path / "a.zarr", workers=0)
     with pytest.raises(ConfigError, match="^parameters.lower\\[m\\] = 0.7 is greater than upper\\[m\\] = 0.6"):
         analyse({**PENDULUM, "parameters": {"lower": [0.7, 0.18, 0.25]}}, tmp_path / "b.zarr", serial=True)
+    with pytest.raises(ConfigError, match="^integration.error_control: expected one of 'state', 'all', got 'x'$"):
+        analyse({**PENDULUM, "integration": {"error_control": "x"}}, tmp_path / "b.zarr", serial=True)
     with pytest.raises(FileNotFoundError, match="no sts-reach store here"):
         open_results(tmp_path / "missing.zarr")
     assert not (tmp_path / "a.zarr").exists() and not (tmp_path / "b.zarr").exists()
