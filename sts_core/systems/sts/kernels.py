@@ -47,17 +47,20 @@ def _inv3(M, out):
     out[0, 2], out[1, 2], out[2, 2] = (b * f - c * e) / det, (c * d - a * f) / det, (a * e - b * d) / det
 
 
-@njit(cache=True)
-def _accelerations(x, p, x_hat, u_hat, K, tr, M, Minv, A, b, u, a):
-    """u = û − K_LQR(x − x̂); a = θ̈ = M⁻¹(A_τu − F), tr = :func:`trig` (x). Fills M, Minv, A, b, u, a."""
+# Inlined into the batch loops (numba IR) and reading elements, not row views: called with row views (as before)
+# or with whole arrays and an index, the call cost more than the model (a simulation 1.3-1.4x slower).
+@njit(cache=True, inline="always")
+def _accelerations(Y, P, i, x_hat, u_hat, K, tr, M, Minv, A, b, u, a):
+    """u = û − K_LQR(x − x̂); a = θ̈ = M⁻¹(A_τu − F) at x = Y[i, :6], p = P[i], tr = :func:`trig` (x). Fills M,
+    Minv, A, b, u, a."""
     for r in range(4):
         acc = u_hat[r]
         for c in range(6):
-            acc -= K[r, c] * (x[c] - x_hat[c])
+            acc -= K[r, c] * (Y[i, c] - x_hat[c])
         u[r] = acc
     _mass_and_forcing(tr[0], tr[1], tr[2], tr[3], tr[4], tr[5], tr[6], tr[7], tr[8], tr[9], tr[10], tr[11],
-                      x[3], x[4], x[5], p[0], p[1], p[2], p[3], p[4], p[5], p[6], p[7],
-                      p[8], p[9], p[10], p[11], u[0], u[1], u[2], u[3], M, A, b)
+                      Y[i, 3], Y[i, 4], Y[i, 5], P[i, 0], P[i, 1], P[i, 2], P[i, 3], P[i, 4], P[i, 5], P[i, 6],
+                      P[i, 7], P[i, 8], P[i, 9], P[i, 10], P[i, 11], u[0], u[1], u[2], u[3], M, A, b)
     _inv3(M, Minv)
     for r in range(3):
         a[r] = Minv[r, 0] * b[0] + Minv[r, 1] * b[1] + Minv[r, 2] * b[2]
@@ -70,7 +73,7 @@ def _rhs_block(lo, hi, X, P, x_hat, u_hat, K, out):
     M, Minv, A = np.empty((3, 3)), np.empty((3, 3)), np.zeros((3, 4))  # A has structural zeros
     b, u, a = np.empty(3), np.empty(4), np.empty(3)
     for i in range(lo, hi):
-        _accelerations(X[i], P[i], x_hat, u_hat, K, trig(X[i]), M, Minv, A, b, u, a)
+        _accelerations(X, P, i, x_hat, u_hat, K, trig(X[i]), M, Minv, A, b, u, a)
         for r in range(3):
             out[i, r] = X[i, 3 + r]
             out[i, 3 + r] = a[r]
@@ -84,12 +87,12 @@ def _sensitivity_block(lo, hi, Y, P, x_hat, u_hat, K, out):
     drdx, drdp = np.zeros((3, 6)), np.zeros((3, 12))
     G, jx = np.empty((3, 6)), np.empty((3, 6))
     for i in range(lo, hi):
-        x, p = Y[i, 0:6], P[i]
-        tr = trig(x)
-        _accelerations(x, p, x_hat, u_hat, K, tr, M, Minv, A, b, u, a)
+        tr = trig(Y[i])
+        _accelerations(Y, P, i, x_hat, u_hat, K, tr, M, Minv, A, b, u, a)
         _residual_jacobians(tr[0], tr[1], tr[2], tr[3], tr[4], tr[5], tr[6], tr[7], tr[8], tr[9], tr[10], tr[11],
-                            x[3], x[4], x[5], p[0], p[1], p[2], p[3], p[4], p[5], p[6], p[7],
-                            p[8], p[9], p[10], p[11], u[0], u[1], u[2], u[3], a[0], a[1], a[2], drdx, drdp)
+                            Y[i, 3], Y[i, 4], Y[i, 5], P[i, 0], P[i, 1], P[i, 2], P[i, 3], P[i, 4], P[i, 5], P[i, 6],
+                            P[i, 7], P[i, 8], P[i, 9], P[i, 10], P[i, 11], u[0], u[1], u[2], u[3], a[0], a[1], a[2],
+                            drdx, drdp)
         for r in range(3):  # G = ∂r/∂x − A_τ K_LQR
             for c in range(6):
                 G[r, c] = drdx[r, c] - (A[r, 0] * K[0, c] + A[r, 1] * K[1, c] + A[r, 2] * K[2, c] + A[r, 3] * K[3, c])
@@ -97,7 +100,7 @@ def _sensitivity_block(lo, hi, Y, P, x_hat, u_hat, K, out):
             for c in range(6):
                 jx[r, c] = Minv[r, 0] * G[0, c] + Minv[r, 1] * G[1, c] + Minv[r, 2] * G[2, c]
         for r in range(3):
-            out[i, r] = x[3 + r]
+            out[i, r] = Y[i, 3 + r]
             out[i, 3 + r] = a[r]
         for r in range(3):
             for c in range(12):
