@@ -74,17 +74,12 @@ def limit_threads(n: int | None) -> None:
     numba.set_num_threads(max(1, min(n or numba.config.NUMBA_NUM_THREADS, numba.config.NUMBA_NUM_THREADS)))
 
 
-def integration_options(config: RunConfig) -> dict:
-    """The keyword arguments of :func:`sts_core.integrate` from the ``[integration]`` section."""
-    integ = config["integration"]
-    return {k: integ[k] for k in ("rtol", "atol", "method", "error_control")}
-
-
 def simulate(config: RunConfig, p: np.ndarray, sensitivities: bool, t_eval: np.ndarray | None = None):
-    """The closed loop (and its sensitivities) at parameters p on the description's grid or ``t_eval``."""
-    d = config.description
+    """The closed loop (and its sensitivities) at parameters p on the description's grid or ``t_eval``, with
+    the ``[integration]`` section's options."""
+    d, integ = config.description, config["integration"]
     return integrate(d.system, p, d.t_eval if t_eval is None else t_eval, sensitivities=sensitivities,
-                     **integration_options(config))
+                     **{k: integ[k] for k in ("rtol", "atol", "method", "error_control")})
 
 
 def outputs_and_inputs(config: RunConfig, x: np.ndarray, p: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

@@ -47,8 +47,8 @@ def _inv3(M, out):
     out[0, 2], out[1, 2], out[2, 2] = (b * f - c * e) / det, (c * d - a * f) / det, (a * e - b * d) / det
 
 
-# Inlined into the batch loops (numba IR), reading elements: called, with row views or with whole arrays and an
-# index, it cost more than the model itself (a simulation 1.3-1.6x slower).
+# Inlined into the batch loops (numba IR), reading elements: called with row views, a simulation took 1.28-1.39x
+# as long; called (not inlined) with whole arrays and an index, longer still.
 @njit(cache=True, inline="always")
 def _accelerations(Y, P, i, x_hat, u_hat, K, tr, M, Minv, A, b, u, a):
     """u = û − K_LQR(x − x̂); a = θ̈ = M⁻¹(A_τu − F) at x = Y[i, :6], p = P[i], tr = :func:`trig` (x). Fills M,
