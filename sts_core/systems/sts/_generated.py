@@ -5,8 +5,12 @@ import numpy
 SHAPES = {'dynamics_values': {'M': (3, 3), 'A': (3, 4), 'b': (3,)}, 'dynamics': {'M': (3, 3), 'b': (3,), 'A': (3, 4), 'dr_dx': (3, 6), 'dr_dp': (3, 12)}, 'com_values': {'zeta': (4,)}, 'com_map': {'zeta': (4,), 'dzeta_dx': (4, 6), 'dzeta_dp': (4, 12)}}
 
 
-def mass_and_forcing(s1, c1, s2, c2, s3, c3, s12, c12, s23, c23, s123, c123, dtheta1, dtheta2, dtheta3, m1, m2, m3, I1, I2, I3, l1, l2, l3, lc1, lc2, lc3, tau_h, tau_s, F_x, F_y, M, A, b):
-    """M, A_τ and b = A_τu − F of eq:EulerLagrange, written into M (3,3), A (3,4), b (3,)."""
+def mass_and_forcing(trig, dtheta, p, u):
+    """M (3,3), A_τ (3,4) and b = A_τu − F of eq:EulerLagrange, flat."""
+    s1, c1, s2, c2, s3, c3, s12, c12, s23, c23, s123, c123 = trig
+    dtheta1, dtheta2, dtheta3 = dtheta
+    m1, m2, m3, I1, I2, I3, l1, l2, l3, lc1, lc2, lc3 = p
+    tau_h, tau_s, F_x, F_y = u
     t0 = l1**2
     t1 = lc2**2
     t2 = c2*l1
@@ -40,32 +44,38 @@ def mass_and_forcing(s1, c1, s2, c2, s3, c3, s12, c12, s23, c23, s123, c123, dth
     t30 = dtheta1**2
     t31 = 9.81*c12*t25 + l1*t30*(s23*t13 + t26)
     t32 = lc3*s3*t23*t24 + t29
-    M[0, 0] = I1 + lc1**2*m1 + m2*(2*lc2*t2 + t0 + t1) + m3*(t0 + 2*t3 + 2*t5 + t8) + t9
-    M[0, 1] = t11
-    M[0, 2] = t14
-    M[1, 0] = t11
-    M[1, 1] = m2*t1 + m3*t8 + t9
-    M[1, 2] = t15
-    M[2, 0] = t14
-    M[2, 1] = t15
-    M[2, 2] = I3 + m3*t6
-    A[0, 1] = -1
-    A[0, 2] = -t18
-    A[0, 3] = t21
-    A[1, 1] = -1
-    A[1, 2] = -t17
-    A[1, 3] = t20
-    A[2, 0] = 1
-    A[2, 1] = -1
-    A[2, 2] = -t16
-    A[2, 3] = t19
-    b[0] = -F_x*t18 + F_y*t21 - 9.81*c1*(l1*m2 + lc1*m1 + t27) + lc3*m3*t28*(l1*s23 + l2*s3) - t23*(-l1*t26 + l2*lc3*m3*s3) - t29 - t31
-    b[1] = -F_x*t17 + F_y*t20 + l2*lc3*m3*s3*t28 - t31 - t32
-    b[2] = -F_x*t16 + F_y*c123*l3 - lc3*s23*t27*t30 - t32 + tau_h
+    M_0_0 = I1 + lc1**2*m1 + m2*(2*lc2*t2 + t0 + t1) + m3*(t0 + 2*t3 + 2*t5 + t8) + t9
+    M_0_1 = t11
+    M_0_2 = t14
+    M_1_0 = t11
+    M_1_1 = m2*t1 + m3*t8 + t9
+    M_1_2 = t15
+    M_2_0 = t14
+    M_2_1 = t15
+    M_2_2 = I3 + m3*t6
+    A_0_1 = -1.0
+    A_0_2 = -t18
+    A_0_3 = t21
+    A_1_1 = -1.0
+    A_1_2 = -t17
+    A_1_3 = t20
+    A_2_0 = 1.0
+    A_2_1 = -1.0
+    A_2_2 = -t16
+    A_2_3 = t19
+    b_0 = -F_x*t18 + F_y*t21 - 9.81*c1*(l1*m2 + lc1*m1 + t27) + lc3*m3*t28*(l1*s23 + l2*s3) - t23*(-l1*t26 + l2*lc3*m3*s3) - t29 - t31
+    b_1 = -F_x*t17 + F_y*t20 + l2*lc3*m3*s3*t28 - t31 - t32
+    b_2 = -F_x*t16 + F_y*c123*l3 - lc3*s23*t27*t30 - t32 + tau_h
+    return (M_0_0, M_0_1, M_0_2, M_1_0, M_1_1, M_1_2, M_2_0, M_2_1, M_2_2, 0.0, A_0_1, A_0_2, A_0_3, 0.0, A_1_1, A_1_2, A_1_3, A_2_0, A_2_1, A_2_2, A_2_3, b_0, b_1, b_2)
 
 
-def residual_jacobians(s1, c1, s2, c2, s3, c3, s12, c12, s23, c23, s123, c123, dtheta1, dtheta2, dtheta3, m1, m2, m3, I1, I2, I3, l1, l2, l3, lc1, lc2, lc3, tau_h, tau_s, F_x, F_y, ddtheta1, ddtheta2, ddtheta3, drdx, drdp):
-    """∂r/∂x (3,6) and ∂r/∂p (3,12) of r = A_τu − F − M θ̈ at θ̈ = ddtheta."""
+def residual_jacobians(trig, dtheta, p, u, ddtheta):
+    """∂r/∂x (3,6) and ∂r/∂p (3,12) of r = A_τu − F − M θ̈ at θ̈ = ddtheta, flat."""
+    s1, c1, s2, c2, s3, c3, s12, c12, s23, c23, s123, c123 = trig
+    dtheta1, dtheta2, dtheta3 = dtheta
+    m1, m2, m3, I1, I2, I3, l1, l2, l3, lc1, lc2, lc3 = p
+    tau_h, tau_s, F_x, F_y = u
+    ddtheta1, ddtheta2, ddtheta3 = ddtheta
     t0 = c1*l1
     t1 = c12*l2
     t2 = c123*l3
@@ -166,50 +176,51 @@ def residual_jacobians(s1, c1, s2, c2, s3, c3, s12, c12, s23, c23, s123, c123, d
     t97 = lc3 + t36
     t98 = t36 + t38
     t99 = ddtheta2*t97
-    drdx[0, 0] = -F_x*(t0 + t3) - F_y*(l1*s1 + t5) + 9.81*s1*(l1*m2 + lc1*m1 + t6) + t12
-    drdx[0, 1] = 2*ddtheta1*t18 + ddtheta2*t18 + ddtheta3*t15*t6 + l1*t21*t26 + t12 - t13 - t14 + t19*t28*t6 - t24
-    drdx[0, 2] = ddtheta1*t39 + ddtheta2*t31 + t10*t28*t37 + t32*t34 + t47
-    drdx[0, 3] = 2*lc3*m3*t27*t33 + 2*t25*t51 - 2*t50
-    drdx[0, 4] = 2*t10*t27*t33 + 2*t25*t51
-    drdx[0, 5] = t27*t39
-    drdx[1, 0] = -t53
-    drdx[1, 1] = ddtheta1*l1*t17 - t24 - t53
-    drdx[1, 2] = ddtheta1*t31 + ddtheta3*t55 + t28*t45 + t47 + t55*t56
-    drdx[1, 3] = 2*l2*lc3*m3*s3*t27 - 2*t50 - 2*t57
-    drdx[1, 4] = 2*dtheta3*t55
-    drdx[1, 5] = 2*t27*t55
-    drdx[2, 0] = -t58
-    drdx[2, 1] = ddtheta1*l1*lc3*m3*s23 - t59
-    drdx[2, 2] = ddtheta1*lc3*m3*t33 + ddtheta2*l2*lc3*m3*s3 - t46 - t59
-    drdx[2, 3] = -m3*t38*(dtheta1*t29 + t25*t30)
-    drdx[2, 4] = -2*t57
-    drdp[0, 0] = -lc1*(t60 + t61)
-    drdp[0, 1] = -ddtheta1*(lc2**2 + t66*t70 + t69) + l1*lc2*s2*t26 - lc2*t63 - lc2*t65 - t62 - t67*t68
-    drdp[0, 2] = -ddtheta1*(t35*t38 + t66*t71 + t69 + t72) - ddtheta2*t73 + l2*t26*t75 + lc3*t28*t33 - t32*t74 - t62 - t77
-    drdp[0, 3] = -ddtheta1
-    drdp[0, 4] = t79
-    drdp[0, 5] = t80
-    drdp[0, 6] = -F_x*s1 + F_y*c1 - ddtheta2*t82 - ddtheta3*t20 + lc3*m3*s23*t28 + s2*t26*t9 - t60*(m2 + m3) - t83 - t84*(m2*(c2*lc2 + l1) + m3*(l1 + t81))
-    drdp[0, 7] = -ddtheta2*t85 + m3*t26*t75 - m3*t84*(t66 + t86) - t87
-    drdp[0, 8] = t88
-    drdp[0, 9] = -m1*(t60 + 2*t61)
-    drdp[0, 10] = m2*(-ddtheta2*t89 + l1*s2*t26 - 2*t90 - t91)
-    drdp[0, 11] = m3*(-ddtheta2*t92 - ddtheta3*t93 + t28*t33 - 2*t94 - t96)
-    drdp[1, 1] = -lc2*(t68 + t90 + t91)
-    drdp[1, 2] = -ddtheta1*t73 - ddtheta2*t72 + l2*lc3*s3*t28 - lc3*t95 - t32*t97 - t77
-    drdp[1, 4] = t79
-    drdp[1, 5] = t80
-    drdp[1, 6] = -ddtheta1*t82 - t83
-    drdp[1, 7] = -ddtheta1*t85 - m3*t26*t54 - m3*t56*t86 - t87
-    drdp[1, 8] = t88
-    drdp[1, 10] = -m2*(ddtheta1*t89 + ddtheta2*t70 + t91)
-    drdp[1, 11] = m3*(-ddtheta1*t92 - ddtheta3*t98 + l2*s3*t28 - t96 - 2*t99)
-    drdp[2, 2] = -lc3*(t32 + t94 + t96 + t99)
-    drdp[2, 5] = t80
-    drdp[2, 6] = -t10*(c23*ddtheta1 + s23*t22)
-    drdp[2, 7] = -t10*(c3*ddtheta1 + c3*ddtheta2 + s3*t26)
-    drdp[2, 8] = t88
-    drdp[2, 11] = -m3*(ddtheta1*t93 + ddtheta2*t98 + ddtheta3*t38 + t96)
+    drdx_0_0 = -F_x*(t0 + t3) - F_y*(l1*s1 + t5) + 9.81*s1*(l1*m2 + lc1*m1 + t6) + t12
+    drdx_0_1 = 2*ddtheta1*t18 + ddtheta2*t18 + ddtheta3*t15*t6 + l1*t21*t26 + t12 - t13 - t14 + t19*t28*t6 - t24
+    drdx_0_2 = ddtheta1*t39 + ddtheta2*t31 + t10*t28*t37 + t32*t34 + t47
+    drdx_0_3 = 2*lc3*m3*t27*t33 + 2*t25*t51 - 2*t50
+    drdx_0_4 = 2*t10*t27*t33 + 2*t25*t51
+    drdx_0_5 = t27*t39
+    drdx_1_0 = -t53
+    drdx_1_1 = ddtheta1*l1*t17 - t24 - t53
+    drdx_1_2 = ddtheta1*t31 + ddtheta3*t55 + t28*t45 + t47 + t55*t56
+    drdx_1_3 = 2*l2*lc3*m3*s3*t27 - 2*t50 - 2*t57
+    drdx_1_4 = 2*dtheta3*t55
+    drdx_1_5 = 2*t27*t55
+    drdx_2_0 = -t58
+    drdx_2_1 = ddtheta1*l1*lc3*m3*s23 - t59
+    drdx_2_2 = ddtheta1*lc3*m3*t33 + ddtheta2*l2*lc3*m3*s3 - t46 - t59
+    drdx_2_3 = -m3*t38*(dtheta1*t29 + t25*t30)
+    drdx_2_4 = -2*t57
+    drdp_0_0 = -lc1*(t60 + t61)
+    drdp_0_1 = -ddtheta1*(lc2**2 + t66*t70 + t69) + l1*lc2*s2*t26 - lc2*t63 - lc2*t65 - t62 - t67*t68
+    drdp_0_2 = -ddtheta1*(t35*t38 + t66*t71 + t69 + t72) - ddtheta2*t73 + l2*t26*t75 + lc3*t28*t33 - t32*t74 - t62 - t77
+    drdp_0_3 = -ddtheta1
+    drdp_0_4 = t79
+    drdp_0_5 = t80
+    drdp_0_6 = -F_x*s1 + F_y*c1 - ddtheta2*t82 - ddtheta3*t20 + lc3*m3*s23*t28 + s2*t26*t9 - t60*(m2 + m3) - t83 - t84*(m2*(c2*lc2 + l1) + m3*(l1 + t81))
+    drdp_0_7 = -ddtheta2*t85 + m3*t26*t75 - m3*t84*(t66 + t86) - t87
+    drdp_0_8 = t88
+    drdp_0_9 = -m1*(t60 + 2*t61)
+    drdp_0_10 = m2*(-ddtheta2*t89 + l1*s2*t26 - 2*t90 - t91)
+    drdp_0_11 = m3*(-ddtheta2*t92 - ddtheta3*t93 + t28*t33 - 2*t94 - t96)
+    drdp_1_1 = -lc2*(t68 + t90 + t91)
+    drdp_1_2 = -ddtheta1*t73 - ddtheta2*t72 + l2*lc3*s3*t28 - lc3*t95 - t32*t97 - t77
+    drdp_1_4 = t79
+    drdp_1_5 = t80
+    drdp_1_6 = -ddtheta1*t82 - t83
+    drdp_1_7 = -ddtheta1*t85 - m3*t26*t54 - m3*t56*t86 - t87
+    drdp_1_8 = t88
+    drdp_1_10 = -m2*(ddtheta1*t89 + ddtheta2*t70 + t91)
+    drdp_1_11 = m3*(-ddtheta1*t92 - ddtheta3*t98 + l2*s3*t28 - t96 - 2*t99)
+    drdp_2_2 = -lc3*(t32 + t94 + t96 + t99)
+    drdp_2_5 = t80
+    drdp_2_6 = -t10*(c23*ddtheta1 + s23*t22)
+    drdp_2_7 = -t10*(c3*ddtheta1 + c3*ddtheta2 + s3*t26)
+    drdp_2_8 = t88
+    drdp_2_11 = -m3*(ddtheta1*t93 + ddtheta2*t98 + ddtheta3*t38 + t96)
+    return (drdx_0_0, drdx_0_1, drdx_0_2, drdx_0_3, drdx_0_4, drdx_0_5, drdx_1_0, drdx_1_1, drdx_1_2, drdx_1_3, drdx_1_4, drdx_1_5, drdx_2_0, drdx_2_1, drdx_2_2, drdx_2_3, drdx_2_4, 0.0, drdp_0_0, drdp_0_1, drdp_0_2, drdp_0_3, drdp_0_4, drdp_0_5, drdp_0_6, drdp_0_7, drdp_0_8, drdp_0_9, drdp_0_10, drdp_0_11, 0.0, drdp_1_1, drdp_1_2, 0.0, drdp_1_4, drdp_1_5, drdp_1_6, drdp_1_7, drdp_1_8, 0.0, drdp_1_10, drdp_1_11, 0.0, 0.0, drdp_2_2, 0.0, 0.0, drdp_2_5, drdp_2_6, drdp_2_7, drdp_2_8, 0.0, 0.0, drdp_2_11)
 
 
 def closed_form_dynamics_values(theta1, theta2, theta3, dtheta1, dtheta2, dtheta3, m1, m2, m3, I1, I2, I3, l1, l2, l3, lc1, lc2, lc3, tau_h, tau_s, F_x, F_y, M, A, b):

@@ -34,32 +34,52 @@ def _trig_symbols(theta) -> tuple[list[sp.Symbol], dict]:
     return list(syms), terms
 
 
-def _function(name: str, args: list[sp.Symbol], outputs: dict[str, sp.Matrix], doc: str, terms: dict | None = None
-              ) -> str:
-    """A scalar kernel for numba (``terms``: the sin/cos map of :func:`_trig_symbols`), or, without
-    ``terms``, a NumPy function of batched columns that fills outputs of shape (..., *entry shape)."""
-    scalar = terms is not None
-    printer = (PythonCodePrinter({"fully_qualified_modules": True, "standard": "python3"}) if scalar
-               else NumPyPrinter({"fully_qualified_modules": True}))
-    flat, slots = [], []
+def _entries(outputs: dict[str, sp.Matrix], terms: dict | None) -> list[tuple[str, tuple, sp.Expr]]:
+    """(output, index, expression) of every entry, row-major, zeros included (``terms``: the sin/cos map of
+    :func:`_trig_symbols`, for the scalar kernels)."""
+    entries = []
     for out_name, mat in outputs.items():
         arr = np.array(mat.tolist(), dtype=object)
         if arr.shape[1] == 1:
             arr = arr[:, 0]
         for idx in np.ndindex(arr.shape):
-            if arr[idx] != 0:
-                expr = arr[idx].xreplace(terms) if scalar else sp.sympify(arr[idx])
-                if scalar and expr.has(sp.sin, sp.cos):
-                    raise ValueError(f"{name}: {out_name}{list(idx)} keeps a trigonometric term not in TRIG")
-                flat.append(expr)
-                slots.append((out_name, idx))
-    repl, reduced = sp.cse(flat, symbols=sp.numbered_symbols("t"), optimizations="basic")
-    arg_names = ", ".join(str(a) for a in args)
-    lines = [f"def {name}({arg_names}, {', '.join(outputs)}):", f'    """{doc}"""']
+            expr = arr[idx].xreplace(terms) if terms is not None else sp.sympify(arr[idx])
+            if terms is not None and expr.has(sp.sin, sp.cos):
+                raise ValueError(f"{out_name}{list(idx)} keeps a trigonometric term not in TRIG")
+            entries.append((out_name, idx, expr))
+    return entries
+
+
+def _scalar_function(name: str, groups: dict[str, list[sp.Symbol]], outputs: dict[str, sp.Matrix], doc: str,
+                     terms: dict) -> str:
+    """A scalar kernel for numba: one tuple argument per group of symbols, the outputs' entries returned as
+    one flat tuple of floats (row-major, output after output). Tuples in and out, so that numba inlines it
+    into the batch loop (``inline="always"``; a call of more than ~30 arguments compiles to ``*args``,
+    which its inliner refuses) and the entries stay in registers instead of scratch arrays."""
+    printer = PythonCodePrinter({"fully_qualified_modules": True, "standard": "python3"})
+    entries = _entries(outputs, terms)
+    nonzero = [(f"{o}_{'_'.join(map(str, idx))}", e) for o, idx, e in entries if e != 0]
+    repl, reduced = sp.cse([e for _, e in nonzero], symbols=sp.numbered_symbols("t"), optimizations="basic")
+    lines = [f"def {name}({', '.join(groups)}):", f'    """{doc}"""']
+    lines += [f"    {', '.join(map(str, syms))}{',' if len(syms) == 1 else ''} = {group}" for group, syms in groups.items()]
     lines += [f"    {sym} = {printer.doprint(expr)}" for sym, expr in repl]
-    for (out_name, idx), expr in zip(slots, reduced):
-        where = ", ".join(map(str, idx)) if scalar else ", ".join(["...", *map(str, idx)])
-        lines.append(f"    {out_name}[{where}] = {printer.doprint(expr)}")
+    lines += [f"    {slot} = {float(e)!r}" if e.is_Number else f"    {slot} = {printer.doprint(e)}"
+              for (slot, _), e in zip(nonzero, reduced)]
+    named = {slot for slot, _ in nonzero}
+    flat = [f"{o}_{'_'.join(map(str, idx))}" for o, idx, _ in entries]
+    lines.append(f"    return ({', '.join(v if v in named else '0.0' for v in flat)})")
+    return "\n".join(lines) + "\n"
+
+
+def _function(name: str, args: list[sp.Symbol], outputs: dict[str, sp.Matrix], doc: str) -> str:
+    """A NumPy function of batched columns that fills outputs of shape (..., *entry shape)."""
+    printer = NumPyPrinter({"fully_qualified_modules": True})
+    nonzero = [(o, idx, e) for o, idx, e in _entries(outputs, None) if e != 0]
+    repl, reduced = sp.cse([e for *_, e in nonzero], symbols=sp.numbered_symbols("t"), optimizations="basic")
+    lines = [f"def {name}({', '.join(str(a) for a in args)}, {', '.join(outputs)}):", f'    """{doc}"""']
+    lines += [f"    {sym} = {printer.doprint(expr)}" for sym, expr in repl]
+    lines += [f"    {o}[{', '.join(['...', *map(str, idx)])}] = {printer.doprint(e)}"
+              for (o, idx, _), e in zip(nonzero, reduced)]
     return "\n".join(lines) + "\n"
 
 
@@ -91,18 +111,18 @@ def closed_forms() -> dict[str, tuple[list[sp.Symbol], dict[str, sp.Matrix], str
 def generate() -> str:
     s = model.symbols()
     trig, terms = _trig_symbols(s.theta)
-    base = [*trig, *s.dtheta, *s.p, *s.u]
+    groups = {"trig": trig, "dtheta": list(s.dtheta), "p": list(s.p), "u": list(s.u)}
     forms = closed_forms()
     dynamics = forms["dynamics"][1]  # the numba kernels print the same expressions as the NumPy closed forms
     shapes = {name: _shapes(outputs) for name, (_, outputs, _) in forms.items()}
     parts = [
         '"""Generated by ``python -m sts_core.systems.sts.codegen`` from sts_core/systems/sts/model.py. Do not edit."""\n\n'
         f"import numpy\n\nSHAPES = {shapes!r}\n",
-        _function("mass_and_forcing", base, {k: dynamics[k] for k in ("M", "A", "b")},
-                  "M, A_τ and b = A_τu − F of eq:EulerLagrange, written into M (3,3), A (3,4), b (3,).", terms),
-        _function("residual_jacobians", base + list(s.ddtheta),
-                  {"drdx": dynamics["dr_dx"], "drdp": dynamics["dr_dp"]},
-                  "∂r/∂x (3,6) and ∂r/∂p (3,12) of r = A_τu − F − M θ̈ at θ̈ = ddtheta.", terms),
+        _scalar_function("mass_and_forcing", groups, {k: dynamics[k] for k in ("M", "A", "b")},
+                         "M (3,3), A_τ (3,4) and b = A_τu − F of eq:EulerLagrange, flat.", terms),
+        _scalar_function("residual_jacobians", {**groups, "ddtheta": list(s.ddtheta)},
+                         {"drdx": dynamics["dr_dx"], "drdp": dynamics["dr_dp"]},
+                         "∂r/∂x (3,6) and ∂r/∂p (3,12) of r = A_τu − F − M θ̈ at θ̈ = ddtheta, flat.", terms),
         *(_function(f"closed_form_{name}", args, outputs, f"{doc} NumPy, on batched columns; fills the outputs.")
           for name, (args, outputs, doc) in forms.items()),
     ]

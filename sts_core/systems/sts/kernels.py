@@ -19,96 +19,89 @@ from numba import carray, cfunc, njit, prange
 from . import _generated
 from ...sensitivity import PARALLEL_MIN_BATCH, SCHEDULE, STAGE_RHS
 
-_mass_and_forcing = njit(cache=True)(_generated.mass_and_forcing)
-_residual_jacobians = njit(cache=True)(_generated.residual_jacobians)
+# Inlined into the batch loops (numba IR), reading elements and passing tuples, so that the model's terms stay in
+# registers: with scratch arrays and calls, a simulation's right-hand side took 1.4-1.7x as long.
+_mass_and_forcing = njit(cache=True, inline="always")(_generated.mass_and_forcing)
+_residual_jacobians = njit(cache=True, inline="always")(_generated.residual_jacobians)
 
 
-@njit(cache=True)
-def trig(x):
-    """The sines and cosines of codegen.TRIG: θ1, θ2, θ3 from six library calls, and θ1+θ2, θ2+θ3,
-    θ1+θ2+θ3 by the angle-sum identities (a few roundings, against six more calls)."""
-    s1, c1 = math.sin(x[0]), math.cos(x[0])
-    s2, c2 = math.sin(x[1]), math.cos(x[1])
-    s3, c3 = math.sin(x[2]), math.cos(x[2])
+@njit(cache=True, inline="always")
+def trig(Y, i):
+    """The sines and cosines of codegen.TRIG at x = Y[i]: θ1, θ2, θ3 from six library calls, and θ1+θ2,
+    θ2+θ3, θ1+θ2+θ3 by the angle-sum identities (a few roundings, against six more calls)."""
+    s1, c1 = math.sin(Y[i, 0]), math.cos(Y[i, 0])
+    s2, c2 = math.sin(Y[i, 1]), math.cos(Y[i, 1])
+    s3, c3 = math.sin(Y[i, 2]), math.cos(Y[i, 2])
     s12, c12 = s1 * c2 + c1 * s2, c1 * c2 - s1 * s2
     return (s1, c1, s2, c2, s3, c3, s12, c12, s2 * c3 + c2 * s3, c2 * c3 - s2 * s3, s12 * c3 + c12 * s3,
             c12 * c3 - s12 * s3)
 
 
-@njit(cache=True)
-def _inv3(M, out):
-    a, b, c = M[0, 0], M[0, 1], M[0, 2]
-    d, e, f = M[1, 0], M[1, 1], M[1, 2]
-    g, h, k = M[2, 0], M[2, 1], M[2, 2]
+@njit(cache=True, inline="always")
+def _accelerations(Y, P, i, x_hat, u_hat, K, tr):
+    """(u, M_A_b, M⁻¹, θ̈): u = û − K_LQR(x − x̂), the flat M, A_τ, b of :func:`_generated.mass_and_forcing`,
+    M⁻¹ (flat, row-major) and θ̈ = M⁻¹(A_τu − F), at x = Y[i, :6], p = P[i], tr = :func:`trig` (Y, i)."""
+    u0, u1, u2, u3 = u_hat[0], u_hat[1], u_hat[2], u_hat[3]
+    for c in range(6):
+        u0 -= K[0, c] * (Y[i, c] - x_hat[c])
+    for c in range(6):
+        u1 -= K[1, c] * (Y[i, c] - x_hat[c])
+    for c in range(6):
+        u2 -= K[2, c] * (Y[i, c] - x_hat[c])
+    for c in range(6):
+        u3 -= K[3, c] * (Y[i, c] - x_hat[c])
+    u = (u0, u1, u2, u3)
+    mab = _mass_and_forcing(tr, (Y[i, 3], Y[i, 4], Y[i, 5]),
+                            (P[i, 0], P[i, 1], P[i, 2], P[i, 3], P[i, 4], P[i, 5], P[i, 6], P[i, 7], P[i, 8], P[i, 9],
+                             P[i, 10], P[i, 11]), u)
+    a, b, c, d, e, f, g, h, k = mab[0], mab[1], mab[2], mab[3], mab[4], mab[5], mab[6], mab[7], mab[8]
     A, B, C = e * k - f * h, f * g - d * k, d * h - e * g
     det = a * A + b * B + c * C
-    out[0, 0], out[1, 0], out[2, 0] = A / det, B / det, C / det
-    out[0, 1], out[1, 1], out[2, 1] = (c * h - b * k) / det, (a * k - c * g) / det, (b * g - a * h) / det
-    out[0, 2], out[1, 2], out[2, 2] = (b * f - c * e) / det, (c * d - a * f) / det, (a * e - b * d) / det
-
-
-# Inlined into the batch loops (numba IR), reading elements: called with row views, a simulation took 1.28-1.39x
-# as long; called (not inlined) with whole arrays and an index, longer still.
-@njit(cache=True, inline="always")
-def _accelerations(Y, P, i, x_hat, u_hat, K, tr, M, Minv, A, b, u, a):
-    """u = û − K_LQR(x − x̂); a = θ̈ = M⁻¹(A_τu − F) at x = Y[i, :6], p = P[i], tr = :func:`trig` (x). Fills M,
-    Minv, A, b, u, a."""
-    for r in range(4):
-        acc = u_hat[r]
-        for c in range(6):
-            acc -= K[r, c] * (Y[i, c] - x_hat[c])
-        u[r] = acc
-    _mass_and_forcing(tr[0], tr[1], tr[2], tr[3], tr[4], tr[5], tr[6], tr[7], tr[8], tr[9], tr[10], tr[11],
-                      Y[i, 3], Y[i, 4], Y[i, 5], P[i, 0], P[i, 1], P[i, 2], P[i, 3], P[i, 4], P[i, 5], P[i, 6],
-                      P[i, 7], P[i, 8], P[i, 9], P[i, 10], P[i, 11], u[0], u[1], u[2], u[3], M, A, b)
-    _inv3(M, Minv)
-    for r in range(3):
-        a[r] = Minv[r, 0] * b[0] + Minv[r, 1] * b[1] + Minv[r, 2] * b[2]
+    Minv = (A / det, (c * h - b * k) / det, (b * f - c * e) / det,
+            B / det, (a * k - c * g) / det, (c * d - a * f) / det,
+            C / det, (b * g - a * h) / det, (a * e - b * d) / det)
+    b0, b1, b2 = mab[21], mab[22], mab[23]
+    acc = (Minv[0] * b0 + Minv[1] * b1 + Minv[2] * b2,
+           Minv[3] * b0 + Minv[4] * b1 + Minv[5] * b2,
+           Minv[6] * b0 + Minv[7] * b1 + Minv[8] * b2)
+    return u, mab, Minv, acc
 
 
 @njit(cache=True)
 def _rhs_block(lo, hi, X, P, x_hat, u_hat, K, out):
-    """out[i] = f_cl(t, X[i], P[i]) for lo <= i < hi; x_hat, u_hat, K at the stage time. The scratch
-    arrays are made once per block: a numba allocation costs about as much as the model itself."""
-    M, Minv, A = np.empty((3, 3)), np.empty((3, 3)), np.zeros((3, 4))  # A has structural zeros
-    b, u, a = np.empty(3), np.empty(4), np.empty(3)
+    """out[i] = f_cl(t, X[i], P[i]) for lo <= i < hi; x_hat, u_hat, K at the stage time."""
     for i in range(lo, hi):
-        _accelerations(X, P, i, x_hat, u_hat, K, trig(X[i]), M, Minv, A, b, u, a)
-        for r in range(3):
-            out[i, r] = X[i, 3 + r]
-            out[i, 3 + r] = a[r]
+        acc = _accelerations(X, P, i, x_hat, u_hat, K, trig(X, i))[3]
+        out[i, 0], out[i, 1], out[i, 2] = X[i, 3], X[i, 4], X[i, 5]
+        out[i, 3], out[i, 4], out[i, 5] = acc[0], acc[1], acc[2]
 
 
 @njit(cache=True)
 def _sensitivity_block(lo, hi, Y, P, x_hat, u_hat, K, out):
     """out[i] = [f_cl; vec(Ṡ)] for Y[i] = [x; vec(S)] (S row-major 6×12), lo <= i < hi (`eq:sensitivity system`)."""
-    M, Minv, A = np.empty((3, 3)), np.empty((3, 3)), np.zeros((3, 4))  # A has structural zeros
-    b, u, a = np.empty(3), np.empty(4), np.empty(3)
-    drdx, drdp = np.zeros((3, 6)), np.zeros((3, 12))
-    G, jx = np.empty((3, 6)), np.empty((3, 6))
+    jx = np.empty((3, 6))
     for i in range(lo, hi):
-        tr = trig(Y[i])
-        _accelerations(Y, P, i, x_hat, u_hat, K, tr, M, Minv, A, b, u, a)
-        _residual_jacobians(tr[0], tr[1], tr[2], tr[3], tr[4], tr[5], tr[6], tr[7], tr[8], tr[9], tr[10], tr[11],
-                            Y[i, 3], Y[i, 4], Y[i, 5], P[i, 0], P[i, 1], P[i, 2], P[i, 3], P[i, 4], P[i, 5], P[i, 6],
-                            P[i, 7], P[i, 8], P[i, 9], P[i, 10], P[i, 11], u[0], u[1], u[2], u[3], a[0], a[1], a[2],
-                            drdx, drdp)
-        for r in range(3):  # G = ∂r/∂x − A_τ K_LQR
-            for c in range(6):
-                G[r, c] = drdx[r, c] - (A[r, 0] * K[0, c] + A[r, 1] * K[1, c] + A[r, 2] * K[2, c] + A[r, 3] * K[3, c])
-        for r in range(3):  # bottom rows of ∂f_cl/∂x = M⁻¹ G
-            for c in range(6):
-                jx[r, c] = Minv[r, 0] * G[0, c] + Minv[r, 1] * G[1, c] + Minv[r, 2] * G[2, c]
+        tr = trig(Y, i)
+        u, mab, minv, acc = _accelerations(Y, P, i, x_hat, u_hat, K, tr)
+        jac = _residual_jacobians(tr, (Y[i, 3], Y[i, 4], Y[i, 5]),
+                                  (P[i, 0], P[i, 1], P[i, 2], P[i, 3], P[i, 4], P[i, 5], P[i, 6], P[i, 7], P[i, 8],
+                                   P[i, 9], P[i, 10], P[i, 11]), u, acc)
+        for c in range(6):  # G = ∂r/∂x − A_τ K_LQR, then the bottom rows of ∂f_cl/∂x = M⁻¹ G
+            g0 = jac[c] - (mab[9] * K[0, c] + mab[10] * K[1, c] + mab[11] * K[2, c] + mab[12] * K[3, c])
+            g1 = jac[6 + c] - (mab[13] * K[0, c] + mab[14] * K[1, c] + mab[15] * K[2, c] + mab[16] * K[3, c])
+            g2 = jac[12 + c] - (mab[17] * K[0, c] + mab[18] * K[1, c] + mab[19] * K[2, c] + mab[20] * K[3, c])
+            for r in range(3):
+                jx[r, c] = minv[3 * r] * g0 + minv[3 * r + 1] * g1 + minv[3 * r + 2] * g2
         for r in range(3):
             out[i, r] = Y[i, 3 + r]
-            out[i, 3 + r] = a[r]
+            out[i, 3 + r] = acc[r]
         for r in range(3):
             for c in range(12):
                 out[i, 6 + 12 * r + c] = Y[i, 6 + 12 * (3 + r) + c]  # d/dt S[θ rows] = S[θ̇ rows]
-                acc = Minv[r, 0] * drdp[0, c] + Minv[r, 1] * drdp[1, c] + Minv[r, 2] * drdp[2, c]
+                acc_s = minv[3 * r] * jac[18 + c] + minv[3 * r + 1] * jac[30 + c] + minv[3 * r + 2] * jac[42 + c]
                 for k in range(6):
-                    acc += jx[r, k] * Y[i, 6 + 12 * k + c]
-                out[i, 42 + 12 * r + c] = acc
+                    acc_s += jx[r, k] * Y[i, 6 + 12 * k + c]
+                out[i, 42 + 12 * r + c] = acc_s
 
 
 # Each batch loop twice, as separate functions (numba's cache keys on the function, so one function
