@@ -222,15 +222,19 @@ class Store:
         each array's chunk file, and the flag."""
         _hold_before_chunk_hook(group, chunk)
         region = self.chunk_slice(group, chunk)
-        dims = {name: _dims(self.path / group / name) for name in data}
-        part = xr.Dataset({name: (dims[name], values[None] if dims[name][0] == "chunk" else values)
-                           for name, values in data.items()})
-        part.to_zarr(self.path, group=group, region={d: (region if d == "sample" else slice(chunk, chunk + 1))
-                                                      for d in ("sample", "chunk") if d in part.dims}, **_ZARR)
-        g = zarr.open_group(self.path / group / COMPLETION, mode="r+")
-        g["chunk_nbytes"][chunk] = self._chunk_file_sizes(group, [chunk])[0]
+        # with Zarr directly: xarray's region write re-read every array's metadata, 0.13-0.16 s for a chunk of 50
+        # samples with sensitivities against 0.07-0.09 s
+        g = zarr.open_group(self.path / group, mode="r+")
+        for name, values in data.items():
+            arr = g[name]
+            if arr.metadata.dimension_names[0] == "chunk":
+                arr[chunk:chunk + 1] = values[None]
+            else:
+                arr[region] = values
+        record = g[COMPLETION]
+        record["chunk_nbytes"][chunk] = self._chunk_file_sizes(group, [chunk])[0]
         _after_chunk_data_hook(self, group, chunk)
-        g["chunk_complete"][chunk] = 1
+        record["chunk_complete"][chunk] = 1
 
     def chunk_arrays(self, group: str) -> list[str]:
         """The chunked arrays of ``group`` whose files the completion record describes."""
