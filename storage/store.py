@@ -75,9 +75,9 @@ def make_dataset(schema: Schema, group: str, data: dict[str, np.ndarray], time: 
     return ds.assign_coords(_coords(schema, ds.dims, time))
 
 
-def _dims(path: Path) -> tuple[str, ...]:
-    """The dimension names of the Zarr array at ``path`` (xarray writes them into its metadata)."""
-    return tuple(zarr.open_array(path, mode="r").metadata.dimension_names)
+def _dims(arr: zarr.Array) -> tuple[str, ...]:
+    """The dimension names of a Zarr array (xarray writes them into its metadata)."""
+    return tuple(arr.metadata.dimension_names)
 
 
 def write_group(path: str | Path, group: str, ds: xr.Dataset, attrs: dict | None = None) -> None:
@@ -222,12 +222,12 @@ class Store:
         each array's chunk file, and the flag."""
         _hold_before_chunk_hook(group, chunk)
         region = self.chunk_slice(group, chunk)
-        # with Zarr directly: xarray's region write re-read every array's metadata, 0.13-0.16 s for a chunk of 50
-        # samples with sensitivities against 0.07-0.09 s
+        # with Zarr directly: xarray's region write re-read every array's metadata, 0.12-0.16 s for a chunk of 50
+        # samples with sensitivities against 0.07-0.10 s
         g = zarr.open_group(self.path / group, mode="r+")
         for name, values in data.items():
             arr = g[name]
-            if arr.metadata.dimension_names[0] == "chunk":
+            if _dims(arr)[0] == "chunk":
                 arr[chunk:chunk + 1] = values[None]
             else:
                 arr[region] = values
@@ -307,7 +307,7 @@ class Store:
     def _unreadable_chunks(self, group: str, chunks: list[int]) -> list[int]:
         bad = []
         g = zarr.open_group(self.path / group, mode="r")
-        names = [k for k in g.array_keys() if _dims(self.path / group / k)[:1] == ("sample",) and k != "p"]
+        names = [k for k in g.array_keys() if _dims(g[k])[:1] == ("sample",) and k != "p"]
         for c in chunks:
             region = self.chunk_slice(group, int(c))
             try:

@@ -34,9 +34,9 @@ def _trig_symbols(theta) -> tuple[list[sp.Symbol], dict]:
     return list(syms), terms
 
 
-def _entries(outputs: dict[str, sp.Matrix], terms: dict | None) -> list[tuple[str, tuple, sp.Expr]]:
-    """(output, index, expression) of every entry, row-major, zeros included (``terms``: the sin/cos map of
-    :func:`_trig_symbols`, for the scalar kernels)."""
+def _entries(name: str, outputs: dict[str, sp.Matrix], terms: dict | None) -> list[tuple[str, tuple, sp.Expr]]:
+    """(output, index, expression) of every entry of kernel ``name``, row-major, zeros included (``terms``: the
+    sin/cos map of :func:`_trig_symbols`, for the scalar kernels)."""
     entries = []
     for out_name, mat in outputs.items():
         arr = np.array(mat.tolist(), dtype=object)
@@ -45,7 +45,7 @@ def _entries(outputs: dict[str, sp.Matrix], terms: dict | None) -> list[tuple[st
         for idx in np.ndindex(arr.shape):
             expr = arr[idx].xreplace(terms) if terms is not None else sp.sympify(arr[idx])
             if terms is not None and expr.has(sp.sin, sp.cos):
-                raise ValueError(f"{out_name}{list(idx)} keeps a trigonometric term not in TRIG")
+                raise ValueError(f"{name}: {out_name}{list(idx)} keeps a trigonometric term not in TRIG")
             entries.append((out_name, idx, expr))
     return entries
 
@@ -57,24 +57,22 @@ def _scalar_function(name: str, groups: dict[str, list[sp.Symbol]], outputs: dic
     into the batch loop (``inline="always"``; a call of more than ~30 arguments compiles to ``*args``,
     which its inliner refuses) and the entries stay in registers instead of scratch arrays."""
     printer = PythonCodePrinter({"fully_qualified_modules": True, "standard": "python3"})
-    entries = _entries(outputs, terms)
-    nonzero = [(f"{o}_{'_'.join(map(str, idx))}", e) for o, idx, e in entries if e != 0]
+    slots = [(f"{o}_{'_'.join(map(str, idx))}", e) for o, idx, e in _entries(name, outputs, terms)]
+    nonzero = [(slot, e) for slot, e in slots if e != 0]
     repl, reduced = sp.cse([e for _, e in nonzero], symbols=sp.numbered_symbols("t"), optimizations="basic")
     lines = [f"def {name}({', '.join(groups)}):", f'    """{doc}"""']
     lines += [f"    {', '.join(map(str, syms))}{',' if len(syms) == 1 else ''} = {group}" for group, syms in groups.items()]
     lines += [f"    {sym} = {printer.doprint(expr)}" for sym, expr in repl]
     lines += [f"    {slot} = {float(e)!r}" if e.is_Number else f"    {slot} = {printer.doprint(e)}"
               for (slot, _), e in zip(nonzero, reduced)]
-    named = {slot for slot, _ in nonzero}
-    flat = [f"{o}_{'_'.join(map(str, idx))}" for o, idx, _ in entries]
-    lines.append(f"    return ({', '.join(v if v in named else '0.0' for v in flat)})")
+    lines.append(f"    return ({', '.join(slot if e != 0 else '0.0' for slot, e in slots)})")
     return "\n".join(lines) + "\n"
 
 
 def _function(name: str, args: list[sp.Symbol], outputs: dict[str, sp.Matrix], doc: str) -> str:
     """A NumPy function of batched columns that fills outputs of shape (..., *entry shape)."""
     printer = NumPyPrinter({"fully_qualified_modules": True})
-    nonzero = [(o, idx, e) for o, idx, e in _entries(outputs, None) if e != 0]
+    nonzero = [(o, idx, e) for o, idx, e in _entries(name, outputs, None) if e != 0]
     repl, reduced = sp.cse([e for *_, e in nonzero], symbols=sp.numbered_symbols("t"), optimizations="basic")
     lines = [f"def {name}({', '.join(str(a) for a in args)}, {', '.join(outputs)}):", f'    """{doc}"""']
     lines += [f"    {sym} = {printer.doprint(expr)}" for sym, expr in repl]

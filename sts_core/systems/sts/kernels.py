@@ -37,20 +37,27 @@ def trig(Y, i):
             c12 * c3 - s12 * s3)
 
 
+# Offsets in the flat tuples of _generated: mass_and_forcing returns M (3×3), A_τ (3×4), b (3); residual_jacobians
+# returns ∂r/∂x (3×6), ∂r/∂p (3×12); each row-major.
+_A, _B = 9, 21
+_DRDP = 18
+
+
+@njit(cache=True, inline="always")
+def _input(Y, i, x_hat, u_hat, K, r):
+    """u_r = û_r − K_LQR[r] (x − x̂) at x = Y[i, :6]."""
+    acc = u_hat[r]
+    for c in range(6):
+        acc -= K[r, c] * (Y[i, c] - x_hat[c])
+    return acc
+
+
 @njit(cache=True, inline="always")
 def _accelerations(Y, P, i, x_hat, u_hat, K, tr):
     """(u, M_A_b, M⁻¹, θ̈): u = û − K_LQR(x − x̂), the flat M, A_τ, b of :func:`_generated.mass_and_forcing`,
     M⁻¹ (flat, row-major) and θ̈ = M⁻¹(A_τu − F), at x = Y[i, :6], p = P[i], tr = :func:`trig` (Y, i)."""
-    u0, u1, u2, u3 = u_hat[0], u_hat[1], u_hat[2], u_hat[3]
-    for c in range(6):
-        u0 -= K[0, c] * (Y[i, c] - x_hat[c])
-    for c in range(6):
-        u1 -= K[1, c] * (Y[i, c] - x_hat[c])
-    for c in range(6):
-        u2 -= K[2, c] * (Y[i, c] - x_hat[c])
-    for c in range(6):
-        u3 -= K[3, c] * (Y[i, c] - x_hat[c])
-    u = (u0, u1, u2, u3)
+    u = (_input(Y, i, x_hat, u_hat, K, 0), _input(Y, i, x_hat, u_hat, K, 1), _input(Y, i, x_hat, u_hat, K, 2),
+         _input(Y, i, x_hat, u_hat, K, 3))
     mab = _mass_and_forcing(tr, (Y[i, 3], Y[i, 4], Y[i, 5]),
                             (P[i, 0], P[i, 1], P[i, 2], P[i, 3], P[i, 4], P[i, 5], P[i, 6], P[i, 7], P[i, 8], P[i, 9],
                              P[i, 10], P[i, 11]), u)
@@ -60,7 +67,7 @@ def _accelerations(Y, P, i, x_hat, u_hat, K, tr):
     Minv = (A / det, (c * h - b * k) / det, (b * f - c * e) / det,
             B / det, (a * k - c * g) / det, (c * d - a * f) / det,
             C / det, (b * g - a * h) / det, (a * e - b * d) / det)
-    b0, b1, b2 = mab[21], mab[22], mab[23]
+    b0, b1, b2 = mab[_B], mab[_B + 1], mab[_B + 2]
     acc = (Minv[0] * b0 + Minv[1] * b1 + Minv[2] * b2,
            Minv[3] * b0 + Minv[4] * b1 + Minv[5] * b2,
            Minv[6] * b0 + Minv[7] * b1 + Minv[8] * b2)
@@ -87,9 +94,11 @@ def _sensitivity_block(lo, hi, Y, P, x_hat, u_hat, K, out):
                                   (P[i, 0], P[i, 1], P[i, 2], P[i, 3], P[i, 4], P[i, 5], P[i, 6], P[i, 7], P[i, 8],
                                    P[i, 9], P[i, 10], P[i, 11]), u, acc)
         for c in range(6):  # G = ∂r/∂x − A_τ K_LQR, then the bottom rows of ∂f_cl/∂x = M⁻¹ G
-            g0 = jac[c] - (mab[9] * K[0, c] + mab[10] * K[1, c] + mab[11] * K[2, c] + mab[12] * K[3, c])
-            g1 = jac[6 + c] - (mab[13] * K[0, c] + mab[14] * K[1, c] + mab[15] * K[2, c] + mab[16] * K[3, c])
-            g2 = jac[12 + c] - (mab[17] * K[0, c] + mab[18] * K[1, c] + mab[19] * K[2, c] + mab[20] * K[3, c])
+            g0 = jac[c] - (mab[_A] * K[0, c] + mab[_A + 1] * K[1, c] + mab[_A + 2] * K[2, c] + mab[_A + 3] * K[3, c])
+            g1 = jac[6 + c] - (mab[_A + 4] * K[0, c] + mab[_A + 5] * K[1, c] + mab[_A + 6] * K[2, c]
+                               + mab[_A + 7] * K[3, c])
+            g2 = jac[12 + c] - (mab[_A + 8] * K[0, c] + mab[_A + 9] * K[1, c] + mab[_A + 10] * K[2, c]
+                                + mab[_A + 11] * K[3, c])
             for r in range(3):
                 jx[r, c] = minv[3 * r] * g0 + minv[3 * r + 1] * g1 + minv[3 * r + 2] * g2
         for r in range(3):
@@ -98,7 +107,8 @@ def _sensitivity_block(lo, hi, Y, P, x_hat, u_hat, K, out):
         for r in range(3):
             for c in range(12):
                 out[i, 6 + 12 * r + c] = Y[i, 6 + 12 * (3 + r) + c]  # d/dt S[θ rows] = S[θ̇ rows]
-                acc_s = minv[3 * r] * jac[18 + c] + minv[3 * r + 1] * jac[30 + c] + minv[3 * r + 2] * jac[42 + c]
+                acc_s = (minv[3 * r] * jac[_DRDP + c] + minv[3 * r + 1] * jac[_DRDP + 12 + c]
+                         + minv[3 * r + 2] * jac[_DRDP + 24 + c])
                 for k in range(6):
                     acc_s += jx[r, k] * Y[i, 6 + 12 * k + c]
                 out[i, 42 + 12 * r + c] = acc_s
