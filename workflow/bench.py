@@ -160,16 +160,22 @@ def _one_chunk(config: RunConfig, n: int):
 
 def user_runs(samples: int, validation_samples: int, workers: int | None, store_dir: str | Path | None = None
               ) -> dict:
-    """What a user sees: the wall clock of fresh ``sts-reach run`` processes (store and report), the
-    first with an empty numba cache (as after an install: every kernel compiles) and the second warm
-    (the kernels load from that cache), each beside the machine check measured just before it."""
+    """What a user sees: the wall clock of fresh ``sts-reach run`` processes (store and report), each beside
+    the machine check measured just before it: "first" with an empty numba cache (after ``pip install``
+    alone: every kernel compiles in the run's workers); "after_compile", the first run after ``sts-reach
+    compile`` (what ``make install`` ends with; its seconds in "compile_s"); "warm", the next run."""
     import subprocess
     import sys
 
     out: dict = {}
     with tempfile.TemporaryDirectory(dir=store_dir) as tmp:
-        env = {**os.environ, "NUMBA_CACHE_DIR": f"{tmp}/numba-cache"}
-        for name in ("first", "warm"):
+        for name, cache in (("first", "empty"), ("after_compile", "installed"), ("warm", "installed")):
+            env = {**os.environ, "NUMBA_CACHE_DIR": f"{tmp}/numba-cache-{cache}"}
+            if name == "after_compile":
+                start = time.perf_counter()
+                subprocess.run([sys.executable, "-m", "workflow.cli", "compile"], env=env, capture_output=True,
+                               check=True, cwd=tmp)
+                out["compile_s"] = round(time.perf_counter() - start, 2)
             check = machine_check()
             cmd = [sys.executable, "-m", "workflow.cli", "run", "--store", f"{tmp}/{name}.zarr", "--out",
                    f"{tmp}/{name}-report", "--samples", str(samples), "--validation-samples", str(validation_samples)]
