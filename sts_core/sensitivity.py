@@ -3,9 +3,9 @@
     ẋ = φ(t,x,p),  Ṡ = ∂φ/∂x S + ∂φ/∂p,  x(t0) = x0,  S(t0) = 0,
 
 for a whole batch of parameter vectors at once, with an explicit Runge–Kutta pair (DOP853 by
-default, Dormand–Prince 5(4) as an option; :mod:`sts_core.tableaux`), one step size shared by a
-block of samples (:data:`BLOCK_SIZE`; the error of the worst sample decides, so every sample meets the
-tolerance), and steps that land exactly on the output times.
+default, Dormand–Prince 5(4) as an option; :mod:`sts_core.tableaux`), one step size shared by the
+batch (the error of the worst sample decides, so every sample meets the tolerance), and steps that
+land exactly on the output times.
 
 Stiffness: the STS closed loop has eigenvalues of 175–430 1/s over most of the horizon and about
 1.3e5 1/s in the last millisecond (the terminal layer of the LQR gain). An explicit method is
@@ -19,14 +19,13 @@ has collapsed) is frozen and recorded in ``status``; the others go on (diffrax's
 A system that gives its batch right-hand sides as C callbacks (``compiled_stages``, see
 :data:`STAGE_RHS`) has every stage of a step, the new state and the error norms computed in one
 compiled call, threaded over blocks of samples; with its schedule as a C callback too
-(``compiled_schedule``, :data:`SCHEDULE`) the step-size control runs compiled as well, nothing of the
-integration is left in Python, and the blocks run side by side on threads. The operations
+(``compiled_schedule``, :data:`SCHEDULE`) the step-size control of a one-thread integration (a task
+on a worker) runs compiled as well, and nothing of the integration is left in Python. The operations
 and their order are those of the stage-by-stage step, so the results are the same bits.
 """
 
 from __future__ import annotations
 
-from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from enum import IntEnum
 from typing import Callable
@@ -164,22 +163,19 @@ def _attempt_serial(rhs, Y, K, P, table, a, b, n_s, h, e5, e3, use_e3, rtol, ato
 # row_width)``: ``schedule`` a numba ``cfunc`` of SCHEDULE (number of times; the times; ``data``, the
 # system's tables packed as one float64 array; the output rows (n, row_width)), the rows those of
 # ``stage_schedule``, has its whole integration run compiled (:func:`_integrate_compiled`): the loop below,
-# step for step, without ~70 µs of Python per step (a 50-sample chunk takes ~800 steps).
+# step for step, without ~70 µs of Python per step (a 50-sample chunk takes ~1100 steps).
 SCHEDULE = types.void(types.int64, types.CPointer(types.float64), types.CPointer(types.float64),
                       types.CPointer(types.float64))
-# The samples of a batch are integrated in blocks of this many, each with its own step size (one block per
-# thread at a time for compiled stages and schedule). One step size for a whole large batch follows its worst
-# sample, and its stages outgrow the cache: 500 samples with sensitivities took 5.1 s on 2 threads as one
-# batch (1.4 cores busy). The steps hardly depend on the block: 791-809 for 5 to 100 STS samples.
-BLOCK_SIZE = 50
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True)
 def _integrate_compiled(rhs, schedule, sched_data, row_width, Ya, pa, t_eval, a, b, stage_times, e5, e3, use_e3, n_s,
                         exponent, rtol, atol, n_c, h, h_min, max_steps, out, status):
     """The step loop of :func:`integrate` for compiled stages and schedule, one thread: the same operations
     in the same order (the same bits). ``Ya`` (n, width) the initial states, ``out`` (n, T, width) with its
-    first time filled, ``status`` (n,) all SUCCESS; returns (n_steps, n_rejected, n_rhs)."""
+    first time filled, ``status`` (n,) all SUCCESS; returns (n_steps, n_rejected, n_rhs). (A threaded
+    batch keeps the Python loop around the threaded step: a second compiled loop would double the compile
+    time of a first run for a per-step cost that large batches do not notice.)"""
     n, width = Ya.shape
     active = np.arange(n)
     Ka = np.empty((n_s + 1, n, width))
@@ -290,8 +286,7 @@ def _error_norms(Y, *args):
 
 @dataclass(frozen=True)
 class Solution:
-    """x (n, T, n_x); S_x (n, T, n_x, n_p) or None; status (n,) of :class:`Status` codes; the accepted and
-    rejected steps (summed over the blocks of a threaded batch) and the right-hand sides per sample."""
+    """x (n, T, n_x); S_x (n, T, n_x, n_p) or None; status (n,) of :class:`Status` codes; counts per batch."""
 
     t: np.ndarray
     x: np.ndarray
@@ -332,7 +327,7 @@ def integrate(
     y0: np.ndarray | None = None,
     first_step: float = 1e-4,
     max_steps: int = 200_000,
-    block_size: int | None = BLOCK_SIZE,
+    progress: Callable[[float], None] | None = None,
 ) -> Solution:
     """Integrate φ (and S when ``sensitivities``) for every row of ``p`` (n, n_p), output at ``t_eval``.
 
@@ -344,9 +339,7 @@ def integrate(
     rather than a separately controlled solution; on the STS closed loop it halves the cost of a
     sensitivity integration (808 steps for 50 samples, against 1,082 and 157 rejected with "all") and its
     over-approximations stay within 1.3e-7 of their width of the independent path (5.3e-8 with "all";
-    `workflow.accuracy`). The samples are integrated in blocks of ``block_size`` (None: one block), each
-    with its own step size: the results do not depend on the number of threads, which run the blocks of a
-    system with compiled stages and schedule side by side.
+    `workflow.accuracy`). ``progress(t)`` is called at each output time reached.
     """
     p = np.atleast_2d(np.asarray(p, dtype=float))
     t_eval = np.asarray(t_eval, dtype=float)
@@ -358,53 +351,26 @@ def integrate(
         raise ValueError(f"method: expected one of {sorted(TABLEAUX)}, got {method!r}")
     if error_control not in ERROR_CONTROL:
         raise ValueError(f"error_control: expected one of {list(ERROR_CONTROL)}, got {error_control!r}")
-    if block_size is not None and (isinstance(block_size, bool) or not isinstance(block_size, (int, np.integer))
-                                   or block_size < 1):
-        raise ValueError(f"block_size: expected a positive integer or None, got {block_size!r}")
-    n, n_x, n_p = len(p), system.n_x, system.n_p
-    if p.shape[1] != n_p:
-        raise ValueError(f"p: expected parameter vectors of length {n_p}, got shape {p.shape}")
-    width = n_x + (n_x * n_p if sensitivities else 0)
-    out = np.full((n, t_eval.size, width), np.nan)
-    status = np.full(n, Status.SUCCESS, dtype=np.int8)
-    Y0 = np.zeros((n, width))
-    Y0[:, :n_x] = system.x0
-    if y0 is not None:
-        Y0[...] = np.broadcast_to(np.asarray(y0, dtype=float), Y0.shape)
-    out[:, 0] = Y0
-    step = n if block_size is None else int(block_size)
-    bounds = [(lo, min(n, lo + step)) for lo in range(0, n, step)]
-    options = dict(sensitivities=sensitivities, rtol=rtol, atol=atol, tab=TABLEAUX[method],
-                   n_c=n_x if error_control == "state" else width, first_step=first_step, max_steps=max_steps)
-
-    def block(lo: int, hi: int) -> tuple[int, int, int]:
-        return _integrate_block(system, Y0[lo:hi], p[lo:hi], t_eval, out[lo:hi], status[lo:hi], **options)
-
-    compiled = (getattr(system, "compiled_stages", None) is not None
-                and getattr(system, "compiled_schedule", None) is not None)  # the GIL released: threads
-    threads = min(numba.get_num_threads(), len(bounds)) if compiled else 1
-    if threads > 1:
-        with ThreadPoolExecutor(threads, thread_name_prefix="sts-integrate") as pool:
-            counts = list(pool.map(block, *zip(*bounds)))
-    else:
-        counts = [block(lo, hi) for lo, hi in bounds]
-    n_rhs = round(sum(c[2] * (hi - lo) for c, (lo, hi) in zip(counts, bounds)) / n) if n else 0
-    return _solution(t_eval, out, n_x, n_p, sensitivities, status, sum(c[0] for c in counts),
-                     sum(c[1] for c in counts), n_rhs)
-
-
-def _integrate_block(system, Ya, pa, t_eval, out, status, *, sensitivities, rtol, atol, tab, n_c, first_step,
-                     max_steps) -> tuple[int, int, int]:
-    """One block of :func:`integrate`, one step size for all its samples: writes ``out`` (n, T, width), its
-    first time filled, and ``status``; returns (n_steps, n_rejected, n_rhs)."""
+    tab: Tableau = TABLEAUX[method]
     n_s = tab.stages
     stage_times = np.append(tab.c, 1.0)
     e3 = tab.e3 if tab.e3 is not None else np.zeros_like(tab.e5)
     exponent = -1.0 / tab.order
-    n_x, n_p = system.n_x, system.n_p
-    Ya, pa = Ya.copy(), pa.copy()  # the states and parameters of the samples still active, in the order of `active`
-    active = np.arange(len(Ya))
-    Ka = np.empty((n_s + 1,) + Ya.shape)  # stages and f(t+h, y_new); Ka[0] is carried across steps (FSAL)
+    n, n_x, n_p = len(p), system.n_x, system.n_p
+    if p.shape[1] != n_p:
+        raise ValueError(f"p: expected parameter vectors of length {n_p}, got shape {p.shape}")
+    width = n_x + (n_x * n_p if sensitivities else 0)
+    n_c = n_x if error_control == "state" else width  # the components in the error norm (leading ones)
+    out = np.full((n, t_eval.size, width), np.nan)
+    status = np.full(n, Status.SUCCESS, dtype=np.int8)
+
+    Ya = np.zeros((n, width))  # states of the samples still active, in the order of `active`
+    Ya[:, :n_x] = system.x0
+    if y0 is not None:
+        Ya[...] = np.broadcast_to(np.asarray(y0, dtype=float), Ya.shape)
+    out[:, 0] = Ya
+    active, pa = np.arange(n), p.copy()
+    Ka = np.empty((n_s + 1, n, width))  # stages and f(t+h, y_new); Ka[0] is carried across steps (FSAL)
     compiled = getattr(system, "compiled_stages", None)
     rhs_c = None if compiled is None else compiled[1 if sensitivities else 0]
     stage_schedule = getattr(system, "stage_schedule", None)  # the schedule rows, compiled, if the system has them
@@ -412,12 +378,14 @@ def _integrate_block(system, Ya, pa, t_eval, out, status, *, sensitivities, rtol
     t, h = float(t_eval[0]), float(first_step)
     h_min = 1e-14 * max(1.0, abs(t_eval[-1]))
     compiled_schedule = getattr(system, "compiled_schedule", None)
-    if rhs_c is not None and compiled_schedule is not None:
+    threaded = len(Ya) >= PARALLEL_MIN_BATCH and numba.get_num_threads() > 1
+    if rhs_c is not None and compiled_schedule is not None and progress is None and not threaded:
         schedule_c, data, row_width = compiled_schedule
-        counts = _integrate_compiled(rhs_c, schedule_c, np.ascontiguousarray(data, dtype=float), int(row_width), Ya,
-                                     pa, t_eval, a_rows, tab.b, stage_times, tab.e5, e3, tab.e3 is not None, n_s,
-                                     exponent, rtol, atol, n_c, h, h_min, int(max_steps), out, status)
-        return tuple(int(c) for c in counts)
+        counts = _integrate_compiled(rhs_c, schedule_c,
+                                     np.ascontiguousarray(data, dtype=float), int(row_width), Ya, pa, t_eval, a_rows,
+                                     tab.b, stage_times, tab.e5, e3, tab.e3 is not None, n_s, exponent, rtol, atol, n_c, h,
+                                     h_min, int(max_steps), out, status)
+        return _solution(t_eval, out, n_x, n_p, sensitivities, status, *(int(c) for c in counts))
     n_steps = n_rejected = n_rhs = 0
     have_k1 = False
     i_next = 1
@@ -466,6 +434,8 @@ def _integrate_block(system, Ya, pa, t_eval, out, status, *, sensitivities, rtol
             if landing:
                 out[active, i_next] = Ya
                 i_next += 1
+                if progress is not None:
+                    progress(t)
                 h = max(h, h_step * factor)  # a step shortened to land does not shrink the next
             else:
                 h = h_step * factor
@@ -475,9 +445,9 @@ def _integrate_block(system, Ya, pa, t_eval, out, status, *, sensitivities, rtol
             h = h_step * max(0.2, 0.9 * worst**exponent)
             if h >= h_min:
                 continue
-            # The block cannot meet the tolerance: freeze the samples that fail it, go on with the rest.
+            # The batch cannot meet the tolerance: freeze the samples that fail it, go on with the rest.
             keep = err_norm <= 1.0
             status[active[~keep]] = Status.STEP_SIZE_COLLAPSE
             h = h_step
         active, Ya, pa, Ka = active[keep], Ya[keep], pa[keep], np.ascontiguousarray(Ka[:, keep])
-    return n_steps, n_rejected, n_rhs
+    return _solution(t_eval, out, n_x, n_p, sensitivities, status, n_steps, n_rejected, n_rhs)

@@ -211,8 +211,7 @@ def run_bench(samples: int = 500, workers: int | None = None, baseline_samples: 
     n_inproc = min(samples, 500)
     out["in_process_samples"] = n_inproc
     P = latin_hypercube(pr.box, n_inproc, 2018)
-    for sensitivities in (True, False):  # load the compiled kernels of both: the figures are of the integration alone
-        integrate(pr.closed_loop, P[:2], pr.t_eval[:3], sensitivities=sensitivities)
+    integrate(pr.closed_loop, P[:2], pr.t_eval[:3])  # load the compiled kernels
     sol, t = _timed(lambda: integrate(pr.closed_loop, P, pr.t_eval, rtol=pr.rtol, atol=pr.atol))
     t.update({"samples_per_s": round(n_inproc / t["wall_s"], 1), "steps": sol.n_steps,
               "rejected_steps": sol.n_rejected, "rhs_evaluations_per_sample": sol.n_rhs})

@@ -9,7 +9,6 @@ import pytest
 from scipy.integrate import solve_ivp
 
 from sts_core import Status, integrate, latin_hypercube
-from sts_core.sensitivity import BLOCK_SIZE
 from sts_core.systems.sts import codegen
 
 
@@ -204,7 +203,7 @@ class _CompiledStepOnly:
         return getattr(self.loop, name)
 
 
-@pytest.mark.parametrize("n", [3, 70])  # one block: the serial and the threaded compiled step (in the Python loop)
+@pytest.mark.parametrize("n", [3, 70])  # the serial and the threaded compiled step
 def test_the_compiled_integration_and_step_are_the_python_step_bit_for_bit(problem, n):
     """The whole loop compiled (stages and schedule as C callbacks), the compiled step in the Python loop,
     and the stage-by-stage Python step: the same bits, step counts and statuses, a failing sample included."""
@@ -215,59 +214,23 @@ def test_the_compiled_integration_and_step_are_the_python_step_bit_for_bit(probl
     t = problem.t_eval[:60]
     threads = numba.get_num_threads()
 
-    def one_thread(system, sens):
+    def one_thread(system, sens):  # the compiled loop runs on one thread (on more, a large batch keeps the Python loop)
         numba.set_num_threads(1)
         try:
-            return integrate(system, P, t, sensitivities=sens, block_size=None)
+            return integrate(system, P, t, sensitivities=sens)
         finally:
             numba.set_num_threads(threads)
 
     for sens in (False, True):
-        slow = integrate(_PythonStages(cl), P, t, sensitivities=sens, block_size=None)
-        for fast in (one_thread(cl, sens), integrate(cl, P, t, sensitivities=sens, block_size=None),
-                     integrate(_CompiledStepOnly(cl), P, t, sensitivities=sens, block_size=None)):
+        slow = integrate(_PythonStages(cl), P, t, sensitivities=sens)
+        for fast in (one_thread(cl, sens), integrate(cl, P, t, sensitivities=sens),
+                     integrate(_CompiledStepOnly(cl), P, t, sensitivities=sens)):
             np.testing.assert_array_equal(fast.x, slow.x)
             np.testing.assert_array_equal(fast.status, slow.status)
             assert fast.status[1] != Status.SUCCESS
             assert (fast.n_steps, fast.n_rejected, fast.n_rhs) == (slow.n_steps, slow.n_rejected, slow.n_rhs)
             if sens:
                 np.testing.assert_array_equal(fast.S_x, slow.S_x)
-
-
-@pytest.mark.skipif(numba.config.NUMBA_NUM_THREADS < 2, reason="one thread: the blocks run one after another")
-def test_a_batch_is_its_blocks_integrated_alone_on_any_number_of_threads(problem):
-    """A batch is integrated in blocks of BLOCK_SIZE samples, each with its own step size, side by side on
-    threads: every block's bits, statuses and steps are those of integrating it alone, on one thread or two,
-    compiled or stage by stage in Python."""
-    cl, t = problem.closed_loop, problem.t_eval[:60]
-    n = 2 * BLOCK_SIZE + 7
-    P = latin_hypercube(problem.box, n, 11)
-    P[BLOCK_SIZE + 3, 0] = np.nan  # a failure in the second block leaves the others' steps alone
-    threads = numba.get_num_threads()
-    try:
-        numba.set_num_threads(2)
-        together = integrate(cl, P, t)
-        numba.set_num_threads(1)
-        alone = [integrate(cl, P[lo:lo + BLOCK_SIZE], t) for lo in range(0, n, BLOCK_SIZE)]
-        one_thread = integrate(cl, P, t)
-    finally:
-        numba.set_num_threads(threads)
-    stepwise = integrate(_PythonStages(cl), P, t)
-    for name in ("x", "S_x", "status"):
-        blocks = np.concatenate([getattr(a, name) for a in alone])
-        for sol in (together, one_thread, stepwise):
-            np.testing.assert_array_equal(getattr(sol, name), blocks)
-    assert together.status[BLOCK_SIZE + 3] == Status.NONFINITE and np.sum(together.status != 0) == 1
-    for sol in (together, one_thread, stepwise):
-        assert (sol.n_steps, sol.n_rejected) == (sum(a.n_steps for a in alone), sum(a.n_rejected for a in alone))
-        assert sol.n_rhs == round(sum(a.n_rhs * len(a.x) for a in alone) / n)
-    assert len({a.n_steps for a in alone}) > 1  # the blocks did choose their own steps
-
-
-def test_block_size_must_be_a_positive_integer_or_none(problem):
-    for bad in (0, -3, 2.5, True, "50"):
-        with pytest.raises(ValueError, match=f"block_size: expected a positive integer or None, got {bad!r}"):
-            integrate(problem.closed_loop, problem.box.nominal, problem.t_eval[:3], block_size=bad)
 
 
 def test_the_compiled_integration_stops_at_max_steps_like_the_python_loop(problem):
