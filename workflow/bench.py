@@ -211,7 +211,8 @@ def run_bench(samples: int = 500, workers: int | None = None, baseline_samples: 
     n_inproc = min(samples, 500)
     out["in_process_samples"] = n_inproc
     P = latin_hypercube(pr.box, n_inproc, 2018)
-    integrate(pr.closed_loop, P[:2], pr.t_eval[:3])  # load the compiled kernels
+    for sensitivities in (True, False):  # the kernels of the timed calls (threaded for a batch this size) loaded first
+        integrate(pr.closed_loop, P, pr.t_eval[:3], sensitivities=sensitivities)
     sol, t = _timed(lambda: integrate(pr.closed_loop, P, pr.t_eval, rtol=pr.rtol, atol=pr.atol))
     t.update({"samples_per_s": round(n_inproc / t["wall_s"], 1), "steps": sol.n_steps,
               "rejected_steps": sol.n_rejected, "rhs_evaluations_per_sample": sol.n_rhs})
