@@ -32,7 +32,7 @@ from typing import Callable
 
 import numba
 import numpy as np
-from numba import njit, prange, types
+from numba import carray, cfunc, njit, prange, types
 
 from .system import ParametricSystem
 from .tableaux import TABLEAUX, Tableau
@@ -274,6 +274,40 @@ def _integrate_compiled(rhs, schedule, sched_data, row_width, Ya, pa, t_eval, a,
         Y_new = np.empty((m_new, width))
         err = np.empty(m_new)
     return n_steps, n_rejected, n_rhs
+
+
+def _still(n, Y, P, table, out):
+    """A stand-in right-hand side of :data:`STAGE_RHS` for states of width 1: ẏ = 0."""
+    o = carray(out, (n,))
+    for i in range(n):
+        o[i] = 0.0
+
+
+def _no_schedule(n, times, data, out):
+    """A stand-in :data:`SCHEDULE` that writes nothing."""
+
+
+class _StandIn:
+    """A one-state system with stand-in callbacks, for :func:`compile_step_loop`."""
+
+    n_x, n_p, x0 = 1, 1, np.zeros(1)
+
+    def __init__(self):
+        rhs = cfunc(STAGE_RHS, cache=True)(_still)
+        self.compiled_stages = (rhs, rhs)
+        self.compiled_schedule = (cfunc(SCHEDULE, cache=True)(_no_schedule), np.zeros(1), 1)
+
+
+def compile_step_loop() -> None:
+    """The compiled step loop (:func:`_integrate_compiled`) compiled, or loaded from numba's cache, through
+    :func:`integrate` with stand-in callbacks: its machine code depends on the callbacks' signatures only, so
+    a process can compile it apart from, and while another compiles, a system's callbacks."""
+    threads = numba.get_num_threads()
+    numba.set_num_threads(1)  # the one-thread path, where the loop runs
+    try:
+        integrate(_StandIn(), np.zeros((1, 1)), np.array([0.0, 1e-3]), sensitivities=False)
+    finally:
+        numba.set_num_threads(threads)
 
 
 def _stage_state(Y, *args):

@@ -360,7 +360,7 @@ def main(argv: list[str] | None = None) -> int:
     compare.set_defaults(func=cmd_compare)
 
     comp = sub.add_parser("compile", **common, help="compile the numba kernels of the configuration into numba's cache "
-                          "(make install does it; otherwise the first run's workers compile them, each)")
+                          "(make install does it; otherwise the first run's workers compile them, each piece once)")
     comp.add_argument("--config", help="TOML configuration (defaults: the paper's)")
     comp.set_defaults(func=cmd_compile)
 

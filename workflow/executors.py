@@ -43,7 +43,7 @@ class SerialExecutor:
         """Each thunk's result, in order; here one after the other."""
         return [thunk() for thunk in thunks]
 
-    def warm_up(self, fn: Callable, *args) -> None:
+    def warm_up(self, fn: Callable, *args, share: bool = False) -> None:
         """Nothing: this process runs every task (see :meth:`DaskExecutor.warm_up`)."""
 
     def submit(self, fn: Callable, *args) -> Any:
@@ -163,17 +163,20 @@ class DaskExecutor:
         with ThreadPoolExecutor(len(thunks), thread_name_prefix="sts-reach-together") as pool:
             return list(pool.map(lambda thunk: thunk(), thunks))
 
-    def warm_up(self, fn: Callable, *args) -> None:
+    def warm_up(self, fn: Callable, *args, share: bool = False) -> None:
         """fn(*args) once on every worker, now, not waited for: imports and per-process caches made while
-        this process prepares the next phase. A failure here is not reported (the real tasks report it)."""
+        this process prepares the next phase; with ``share``, fn(*args, part=i, parts=n) on the i-th of n
+        workers (work they split among themselves). A failure here is not reported (the real tasks report it)."""
         from distributed import fire_and_forget
 
         # large arguments (a configuration sent whole) go to every worker once, not inside each task
         args = tuple(self.client.scatter(a, broadcast=True, hash=False) if isinstance(a, bytes) and len(a) > 2**20
                      else a for a in args)
-        for worker in self.client.scheduler_info()["workers"]:
-            fire_and_forget(self.client.submit(fn, *args, workers=[worker], allow_other_workers=False, pure=False,
-                                               key=f"warm-up-{fn.__name__}-{uuid.uuid4().hex}"))
+        workers = list(self.client.scheduler_info()["workers"])
+        for i, worker in enumerate(workers):
+            kwargs = {"part": i, "parts": len(workers)} if share else {}
+            fire_and_forget(self.client.submit(fn, *args, **kwargs, workers=[worker], allow_other_workers=False,
+                                               pure=False, key=f"warm-up-{fn.__name__}-{uuid.uuid4().hex}"))
 
     def submit(self, fn: Callable, *args) -> Any:
         """fn(*args) as one task on the cluster, running while this process goes on; :meth:`result` waits."""

@@ -269,7 +269,7 @@ def integration_tasks(config: RunConfig, store: Store, record: RunRecord, log) -
 
 def _run_analysis(config: RunConfig, store: Store, executor, log) -> RunRecord:
     record = RunRecord()
-    executor.warm_up(warm_up_run, config.to_json(), packed_config(config))
+    executor.warm_up(warm_up_run, config.to_json(), packed_config(config), share=True)
     start = time.perf_counter()  # the integrations' phase includes P_b's template, made while they start
     record.task_summaries = executor.map(run_chunk, integration_tasks(config, store, record, log),
                                          label="integrations")

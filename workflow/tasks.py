@@ -10,6 +10,7 @@ from __future__ import annotations
 import json
 import time
 from functools import lru_cache
+from typing import Callable
 
 import numpy as np
 
@@ -40,17 +41,18 @@ def packed_config(config: RunConfig) -> bytes | None:
         return None
 
 
-def warm_up_run(config_json: str, packed: bytes | None = None) -> None:
-    """A worker's first cost of a run (imports, the configuration and its closed loop), paid while the
-    client prepares the store. ``packed`` (:func:`packed_config`): the client's configuration, whose
-    closed loop (for STS: the Riccati solution, 0.5 s to redo) the worker then uses as it is."""
+def warm_up_run(config_json: str, packed: bytes | None = None, part: int = 0, parts: int = 1) -> None:
+    """A worker's first cost of a run (imports, the configuration and its closed loop, its numba kernels),
+    paid while the client prepares the store. ``packed`` (:func:`packed_config`): the client's
+    configuration, whose closed loop (for STS: the Riccati solution, 0.5 s to redo) the worker then uses as
+    it is. The kernels: this worker's share (``part`` of ``parts``) first, :func:`compile_shared`."""
     if packed is not None:
         import pickle
 
         config = pickle.loads(packed)
         if config.to_json() == config_json:
             _RECEIVED[config_json] = config
-    load_config(config_json)
+    compile_shared(load_config(config_json), part, parts)
 
 
 def warm_up_drawing(dpi: int) -> None:
@@ -126,33 +128,112 @@ def _stacked(config: RunConfig, x: np.ndarray, S_x: np.ndarray, p: np.ndarray, s
     return S
 
 
+def kernel_pieces(config: RunConfig) -> dict[str, Callable[[], object]]:
+    """The numba kernels a worker of a run of ``config`` calls, in pieces that compile apart, each a call
+    that compiles it (or loads it from numba's cache). A system with compiled stages and schedule: the step
+    loop (:func:`sts_core.sensitivity.compile_step_loop`), f_cl's callback, the schedule's, the sensitivity
+    right-hand side's, and the checks' and the report's passes over trajectories; any other: one sample
+    without sensitivities, one with, the checks."""
+    from sts_core.sensitivity import compile_step_loop
+
+    d = config.description
+    one, short = d.box.nominal[None, :], d.t_eval[:3]
+    system = d.system
+
+    def checks() -> None:
+        from sts_core.validation import containment, witnesses
+
+        witnesses(np.zeros((1, 2, 1)), np.zeros((2, 1)), np.ones((2, 1)))
+        containment(np.zeros((1, 2, 1)), np.zeros((2, 1)), np.ones((2, 1)))
+
+    if getattr(type(system), "compiled_stages", None) is None or getattr(type(system), "compiled_schedule", None) is None:
+        return {"simulation": lambda: simulate(config, one, False, short),
+                "sensitivities": lambda: simulate(config, one, True, short), "checks": checks}
+    # in this order the two halves of a two-worker share cost about the same (STS, empty cache: step loop 5.6 s,
+    # f_cl's callback 1.6 s; the schedule's 3.0 s, the sensitivity callback 3.4 s, the checks 1.1 s)
+    return {"step loop": compile_step_loop, "simulation callback": lambda: system.compiled_stages[0],
+            "schedule": lambda: system.compiled_schedule, "sensitivity callback": lambda: system.compiled_stages[1],
+            "checks": checks}
+
+
 def compile_kernels(config: RunConfig) -> dict[str, float]:
     """Every numba kernel a run of ``config`` calls, compiled into numba's cache (or loaded from it), and the
-    seconds it took: one sample with and without sensitivities on one thread (a worker's tasks), then a
-    batch on all threads (an in-process run), then the checks' and the report's passes over trajectories.
+    seconds each part took: the pieces of :func:`kernel_pieces` on one thread (a worker's tasks), then a
+    batch with and without sensitivities on all threads (an in-process run: the threaded step).
     ``make install`` does it (``sts-reach compile``), so that the first run's processes load the kernels
-    instead of each compiling them."""
+    instead of compiling them."""
     import numba
 
     from sts_core.sensitivity import PARALLEL_MIN_BATCH
 
-    threads = numba.get_num_threads()
     d = config.description
-    short = d.t_eval[:3]
+    threads = numba.get_num_threads()
+    batch = np.tile(d.box.nominal, (PARALLEL_MIN_BATCH, 1))
     out = {}
-    for label, n, k in (("one thread", 1, 1), ("all threads", PARALLEL_MIN_BATCH, threads)):
-        numba.set_num_threads(k)
+    try:
+        numba.set_num_threads(1)
+        for name, piece in kernel_pieces(config).items():
+            begin = time.perf_counter()
+            piece()
+            out[name] = round(time.perf_counter() - begin, 3)
+        numba.set_num_threads(threads)
         begin = time.perf_counter()
         for sensitivities in (False, True):
-            simulate(config, np.tile(d.box.nominal, (n, 1)), sensitivities, short)
-        out[label] = round(time.perf_counter() - begin, 3)
-    numba.set_num_threads(threads)
-    from sts_core.validation import containment, witnesses  # the checks' and the report's passes
+            simulate(config, batch, sensitivities, d.t_eval[:3])
+        out["in-process batch"] = round(time.perf_counter() - begin, 3)
+    finally:
+        numba.set_num_threads(threads)
+    return out
 
-    begin = time.perf_counter()
-    witnesses(np.zeros((1, 2, 1)), np.zeros((2, 1)), np.ones((2, 1)))
-    containment(np.zeros((1, 2, 1)), np.zeros((2, 1)), np.ones((2, 1)))
-    out["checks"] = round(time.perf_counter() - begin, 3)
+
+def compile_shared(config: RunConfig, part: int = 0, parts: int = 1) -> dict[str, str]:
+    """The pieces of :func:`kernel_pieces`, rotated to start at this process's share (``part`` of
+    ``parts``), each under a lock file that the processes of this machine share: on an empty numba cache
+    (a first run without ``sts-reach compile``) the workers compile each piece once between them, side by
+    side, and load the others' from the cache, where each compiled every piece (15 s for the STS system
+    here). A piece that another process is compiling is left for last, then waited for and loaded. On a
+    filled cache every piece loads. Returns piece → "ran" (taken at once) or "waited". Without
+    ``fcntl`` (Windows) the pieces run in order, each process compiling what it lacks."""
+    import hashlib
+    import os
+    import tempfile
+    from pathlib import Path
+
+    import numba
+
+    limit_threads(1)
+    pieces = list(kernel_pieces(config).items())
+    k = part * len(pieces) // max(parts, 1)
+    pieces = pieces[k:] + pieces[:k]
+    try:
+        import fcntl
+    except ImportError:
+        fcntl = None
+    out: dict[str, str] = {}
+    if fcntl is None:
+        for name, piece in pieces:
+            piece()
+            out[name] = "ran"
+        return out
+    key = hashlib.sha256(f"{numba.config.CACHE_DIR}|{Path(__file__).resolve().parent}|{config.description.name}"
+                         .encode()).hexdigest()[:16]
+    folder = Path(tempfile.gettempdir()) / f"sts-reach-compile-{os.getuid()}"
+    folder.mkdir(exist_ok=True)
+    later = []
+    for name, piece in pieces:
+        with open(folder / f"{key}-{name.replace(' ', '-')}.lock", "w") as lock:
+            try:
+                fcntl.flock(lock, fcntl.LOCK_EX | fcntl.LOCK_NB)
+            except BlockingIOError:  # another process is compiling it
+                later.append((name, piece))
+                continue
+            piece()  # the lock goes with the file's closing
+            out[name] = "ran"
+    for name, piece in later:
+        with open(folder / f"{key}-{name.replace(' ', '-')}.lock", "w") as lock:
+            fcntl.flock(lock, fcntl.LOCK_EX)
+            piece()
+            out[name] = "waited"
     return out
 
 

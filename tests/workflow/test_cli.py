@@ -211,7 +211,8 @@ def test_compile_fills_numbas_cache_so_that_a_run_process_compiles_nothing(tmp_p
     env = {"NUMBA_CACHE_DIR": str(cache)}
     out = json.loads(sts_reach("compile", env=env).stdout)
     assert out["system"] == "sts" and out["numba_cache_dir"] == str(cache)
-    assert set(out["seconds"]) == {"configuration", "one thread", "all threads", "checks"}
+    assert set(out["seconds"]) == {"configuration", "step loop", "checks", "schedule", "simulation callback",
+                                   "sensitivity callback", "in-process batch"}
     assert any(cache.rglob("*.nbi"))
     probe = """
 import json, numba

@@ -109,3 +109,48 @@ def test_a_forked_worker_that_dies_is_replaced_and_the_cluster_goes_on():
         (state,) = client.run(_worker_state).values()
         assert client.submit(sum, [1, 2, 3]).result(timeout=60) == 6
     assert pid not in pids and state[1] == os.getpid(), (pid, pids, state)
+
+
+_SHARE_PROBE = """
+import json, sys
+from workflow.config import RunConfig
+from workflow.tasks import compile_shared
+config = RunConfig.from_file(None)
+ran = compile_shared(config, int(sys.argv[1]), 2)
+from workflow.tasks import simulate
+d = config.description
+simulate(config, d.box.nominal[None], False, d.t_eval[:3])
+from sts_core.sensitivity import _integrate_compiled
+from sts_core.systems.sts import kernels
+from sts_core.validation import _accumulate, _scan
+compiled = {name: sum(k.stats.cache_misses.values()) for name, k in
+            (("step loop", _integrate_compiled), ("scan", _scan), ("accumulate", _accumulate))}
+compiled["sensitivity callback"] = 1 - kernels.callback("sensitivity_rhs").cache_hits
+compiled["simulation callback"] = 1 - kernels.callback("rhs").cache_hits
+compiled["schedule"] = 1 - kernels.callback("lqr_schedule").cache_hits
+print(json.dumps({"ran": ran, "compiled": compiled}))
+"""
+
+
+def test_the_workers_of_a_first_run_compile_each_kernel_once_between_them(tmp_path):
+    """Two workers' warm-ups (compile_shared, parts 0 and 1 of 2) at once on an empty numba cache: every
+    piece is run in both (taken at once or waited for), and each kernel compiles in exactly one of them,
+    the other loading it from the cache; then a simulation compiles nothing more."""
+    import json
+    import subprocess
+    import sys
+
+    env = {**os.environ, "NUMBA_CACHE_DIR": str(tmp_path / "numba-cache"), "TMPDIR": str(tmp_path)}
+    procs = [subprocess.Popen([sys.executable, "-c", _SHARE_PROBE, str(part)], env=env, cwd=tmp_path,
+                              stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True) for part in (0, 1)]
+    results = []
+    for proc in procs:
+        out, err = proc.communicate(timeout=600)
+        assert proc.returncode == 0, err[-2000:]
+        results.append(json.loads(out))
+    for r in results:
+        assert set(r["ran"]) == {"step loop", "checks", "schedule", "simulation callback", "sensitivity callback"}
+    assert list(tmp_path.glob("sts-reach-compile-*/*-step-loop.lock"))  # the locks were these processes' own
+    for kernel in results[0]["compiled"]:
+        counts = sorted(r["compiled"][kernel] for r in results)
+        assert counts[0] == 0 and counts[1] >= 1, (kernel, results)
