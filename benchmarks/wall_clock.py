@@ -3,11 +3,14 @@ alternately in the same session, each run beside the machine check (`workflow.be
 this script's tree: a pinned SciPy workload with no sts-reach code in it), so that figures from
 different hours compare as ratios.
 
-    python benchmarks/wall_clock.py OUT.json NAME=CHECKOUT [NAME=CHECKOUT ...] [--repeats 2] [-- RUN ARGS]
+    python benchmarks/wall_clock.py OUT.json NAME=CHECKOUT [NAME=CHECKOUT ...] [--repeats 2] [--empty-cache]
+        [-- RUN ARGS]
 
 Each CHECKOUT is a source tree importable with PYTHONPATH (this environment's dependencies), with a
 numba cache of its own that starts empty: the first run of each is the first run after an install
-(every kernel compiles), recorded apart as ``warm_up``; the others are warm.
+(every kernel compiles), recorded apart as ``warm_up``; the others are warm. With ``--empty-cache``
+every run starts from an empty numba cache (the first run after ``pip install`` alone, without
+``sts-reach compile``), and there is no ``warm_up``.
 """
 
 from __future__ import annotations
@@ -51,15 +54,19 @@ def main(argv: list[str]) -> None:
         k = argv.index("--repeats")
         repeats = int(argv[k + 1])
         del argv[k:k + 2]
+    empty = "--empty-cache" in argv
+    if empty:
+        argv.remove("--empty-cache")
     out, trees = Path(argv[0]), dict(a.split("=", 1) for a in argv[1:])
     result = {"started": time.strftime("%Y-%m-%d %H:%M:%S UTC", time.gmtime()), "run_args": run_args,
-              "cpus": os.cpu_count(), "warm_up": {}, "runs": []}
+              "cpus": os.cpu_count(), "empty_cache": empty, "warm_up": {}, "runs": []}
     caches = {name: tempfile.mkdtemp(prefix=f"numba-{name}-") for name in trees}
-    for name, tree in trees.items():  # an empty numba cache: the first run after an install
+    for name, tree in trees.items() if not empty else ():  # an empty numba cache: the first run after an install
         result["warm_up"][name] = _run(Path(tree), run_args, caches[name])
     for k in range(repeats):
         for name, tree in trees.items():
-            result["runs"].append({"checkout": name, "repeat": k, **_run(Path(tree), run_args, caches[name])})
+            cache = tempfile.mkdtemp(prefix=f"numba-{name}-{k}-") if empty else caches[name]
+            result["runs"].append({"checkout": name, "repeat": k, **_run(Path(tree), run_args, cache)})
             print(json.dumps(result["runs"][-1]), file=sys.stderr)
     out.write_text(json.dumps(result, indent=2) + "\n")
 

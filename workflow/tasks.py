@@ -219,9 +219,12 @@ def compile_shared(config: RunConfig, part: int = 0, parts: int = 1) -> dict[str
                          .encode()).hexdigest()[:16]
     folder = Path(tempfile.gettempdir()) / f"sts-reach-compile-{os.getuid()}"
     folder.mkdir(exist_ok=True)
+    def lock_file(name: str):
+        return open(folder / f"{key}-{name.replace(' ', '-')}.lock", "w")
+
     later = []
     for name, piece in pieces:
-        with open(folder / f"{key}-{name.replace(' ', '-')}.lock", "w") as lock:
+        with lock_file(name) as lock:
             try:
                 fcntl.flock(lock, fcntl.LOCK_EX | fcntl.LOCK_NB)
             except BlockingIOError:  # another process is compiling it
@@ -230,7 +233,7 @@ def compile_shared(config: RunConfig, part: int = 0, parts: int = 1) -> dict[str
             piece()  # the lock goes with the file's closing
             out[name] = "ran"
     for name, piece in later:
-        with open(folder / f"{key}-{name.replace(' ', '-')}.lock", "w") as lock:
+        with lock_file(name) as lock:
             fcntl.flock(lock, fcntl.LOCK_EX)
             piece()
             out[name] = "waited"
