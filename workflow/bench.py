@@ -57,13 +57,15 @@ def scipy_baseline(config: RunConfig, n: int = 2) -> dict:
 
 
 def profile_chunk(config: RunConfig, top: int = 12) -> list[dict]:
-    """cProfile of one sample chunk's integration (the hot stage), one thread: the functions with the
-    most own time."""
+    """cProfile of one sample chunk's integration (the hot stage), one thread, its kernels loaded first:
+    the functions with the most own time."""
     import cProfile
     import pstats
 
+    chunk = _one_chunk(config, config["sampling"]["chunk_size"])
+    _one_chunk(config, 2)()
     prof = cProfile.Profile()
-    prof.runcall(_one_chunk(config, config["sampling"]["chunk_size"]))
+    prof.runcall(chunk)
     stats = pstats.Stats(prof).stats
     rows = sorted(stats.items(), key=lambda kv: -kv[1][2])[:top]
     return [{"function": f"{Path(f).name}:{line}({name})", "calls": int(nc), "own_s": round(tt, 4), "cumulative_s": round(ct, 4)}
