@@ -61,8 +61,9 @@ def main(argv: list[str]) -> None:
     result = {"started": time.strftime("%Y-%m-%d %H:%M:%S UTC", time.gmtime()), "run_args": run_args,
               "cpus": os.cpu_count(), "empty_cache": empty, "warm_up": {}, "runs": []}
     caches = {name: tempfile.mkdtemp(prefix=f"numba-{name}-") for name in trees}
-    for name, tree in trees.items() if not empty else ():  # an empty numba cache: the first run after an install
-        result["warm_up"][name] = _run(Path(tree), run_args, caches[name])
+    if not empty:
+        for name, tree in trees.items():  # an empty numba cache: the first run after an install
+            result["warm_up"][name] = _run(Path(tree), run_args, caches[name])
     for k in range(repeats):
         for name, tree in trees.items():
             cache = tempfile.mkdtemp(prefix=f"numba-{name}-{k}-") if empty else caches[name]

@@ -163,7 +163,7 @@ def _attempt_serial(rhs, Y, K, P, table, a, b, n_s, h, e5, e3, use_e3, rtol, ato
 # row_width)``: ``schedule`` a numba ``cfunc`` of SCHEDULE (number of times; the times; ``data``, the
 # system's tables packed as one float64 array; the output rows (n, row_width)), the rows those of
 # ``stage_schedule``, has its whole integration run compiled (:func:`_integrate_compiled`): the loop below,
-# step for step, without ~70 µs of Python per step (a 50-sample chunk takes ~1100 steps).
+# step for step, without ~70 µs of Python per step (a 50-sample chunk takes ~800 steps).
 SCHEDULE = types.void(types.int64, types.CPointer(types.float64), types.CPointer(types.float64),
                       types.CPointer(types.float64))
 
@@ -301,13 +301,9 @@ class _StandIn:
 def compile_step_loop() -> None:
     """The compiled step loop (:func:`_integrate_compiled`) compiled, or loaded from numba's cache, through
     :func:`integrate` with stand-in callbacks: its machine code depends on the callbacks' signatures only, so
-    a process can compile it apart from, and while another compiles, a system's callbacks."""
-    threads = numba.get_num_threads()
-    numba.set_num_threads(1)  # the one-thread path, where the loop runs
-    try:
-        integrate(_StandIn(), np.zeros((1, 1)), np.array([0.0, 1e-3]), sensitivities=False)
-    finally:
-        numba.set_num_threads(threads)
+    a process can compile it apart from, and while another compiles, a system's callbacks (one sample: the
+    one-thread path, where the loop runs)."""
+    integrate(_StandIn(), np.zeros((1, 1)), np.array([0.0, 1e-3]), sensitivities=False)
 
 
 def _stage_state(Y, *args):

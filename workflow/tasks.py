@@ -158,31 +158,22 @@ def kernel_pieces(config: RunConfig) -> dict[str, Callable[[], object]]:
 
 def compile_kernels(config: RunConfig) -> dict[str, float]:
     """Every numba kernel a run of ``config`` calls, compiled into numba's cache (or loaded from it), and the
-    seconds each part took: the pieces of :func:`kernel_pieces` on one thread (a worker's tasks), then a
-    batch with and without sensitivities on all threads (an in-process run: the threaded step).
-    ``make install`` does it (``sts-reach compile``), so that the first run's processes load the kernels
-    instead of compiling them."""
-    import numba
-
+    seconds each part took: the pieces of :func:`kernel_pieces` (a worker's tasks: one sample, the
+    one-thread path), then a batch with and without sensitivities on all threads (an in-process run: the
+    threaded step). ``make install`` does it (``sts-reach compile``), so that the first run's processes load
+    the kernels instead of compiling them."""
     from sts_core.sensitivity import PARALLEL_MIN_BATCH
 
     d = config.description
-    threads = numba.get_num_threads()
-    batch = np.tile(d.box.nominal, (PARALLEL_MIN_BATCH, 1))
     out = {}
-    try:
-        numba.set_num_threads(1)
-        for name, piece in kernel_pieces(config).items():
-            begin = time.perf_counter()
-            piece()
-            out[name] = round(time.perf_counter() - begin, 3)
-        numba.set_num_threads(threads)
+    for name, piece in kernel_pieces(config).items():
         begin = time.perf_counter()
-        for sensitivities in (False, True):
-            simulate(config, batch, sensitivities, d.t_eval[:3])
-        out["in-process batch"] = round(time.perf_counter() - begin, 3)
-    finally:
-        numba.set_num_threads(threads)
+        piece()
+        out[name] = round(time.perf_counter() - begin, 3)
+    begin = time.perf_counter()
+    for sensitivities in (False, True):
+        simulate(config, np.tile(d.box.nominal, (PARALLEL_MIN_BATCH, 1)), sensitivities, d.t_eval[:3])
+    out["in-process batch"] = round(time.perf_counter() - begin, 3)
     return out
 
 
@@ -194,6 +185,7 @@ def compile_shared(config: RunConfig, part: int = 0, parts: int = 1) -> dict[str
     here). A piece that another process is compiling is left for last, then waited for and loaded. On a
     filled cache every piece loads. Returns piece → "ran" (taken at once) or "waited". Without
     ``fcntl`` (Windows) the pieces run in order, each process compiling what it lacks."""
+    import contextlib
     import hashlib
     import os
     import tempfile
@@ -201,40 +193,42 @@ def compile_shared(config: RunConfig, part: int = 0, parts: int = 1) -> dict[str
 
     import numba
 
-    limit_threads(1)
-    pieces = list(kernel_pieces(config).items())
-    k = part * len(pieces) // max(parts, 1)
-    pieces = pieces[k:] + pieces[:k]
     try:
         import fcntl
     except ImportError:
         fcntl = None
-    out: dict[str, str] = {}
-    if fcntl is None:
-        for name, piece in pieces:
-            piece()
-            out[name] = "ran"
-        return out
-    key = hashlib.sha256(f"{numba.config.CACHE_DIR}|{Path(__file__).resolve().parent}|{config.description.name}"
-                         .encode()).hexdigest()[:16]
-    folder = Path(tempfile.gettempdir()) / f"sts-reach-compile-{os.getuid()}"
-    folder.mkdir(exist_ok=True)
-    def lock_file(name: str):
-        return open(folder / f"{key}-{name.replace(' ', '-')}.lock", "w")
+    pieces = list(kernel_pieces(config).items())
+    k = part * len(pieces) // max(parts, 1)
+    pieces = pieces[k:] + pieces[:k]
+    if fcntl is not None:
+        key = hashlib.sha256(f"{numba.config.CACHE_DIR}|{Path(__file__).resolve().parent}|{config.description.name}"
+                             .encode()).hexdigest()[:16]
+        folder = Path(tempfile.gettempdir()) / f"sts-reach-compile-{os.getuid()}"
+        folder.mkdir(exist_ok=True)
 
+    def locked(name: str, wait: bool):
+        """The lock of piece ``name`` held (None if another process holds it and not ``wait``)."""
+        if fcntl is None:
+            return contextlib.nullcontext(True)
+        lock = open(folder / f"{key}-{name.replace(' ', '-')}.lock", "w")
+        try:
+            fcntl.flock(lock, fcntl.LOCK_EX | (0 if wait else fcntl.LOCK_NB))
+        except BlockingIOError:
+            lock.close()
+            return contextlib.nullcontext(None)
+        return lock  # released when closed
+
+    out: dict[str, str] = {}
     later = []
     for name, piece in pieces:
-        with lock_file(name) as lock:
-            try:
-                fcntl.flock(lock, fcntl.LOCK_EX | fcntl.LOCK_NB)
-            except BlockingIOError:  # another process is compiling it
+        with locked(name, wait=False) as held:
+            if held is None:  # another process is compiling it
                 later.append((name, piece))
                 continue
-            piece()  # the lock goes with the file's closing
+            piece()
             out[name] = "ran"
     for name, piece in later:
-        with lock_file(name) as lock:
-            fcntl.flock(lock, fcntl.LOCK_EX)
+        with locked(name, wait=True):
             piece()
             out[name] = "waited"
     return out
