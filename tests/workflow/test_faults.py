@@ -187,16 +187,23 @@ def test_killed_run_at_a_random_point_resumes(tmp_path, small_config, reference_
 
 
 def test_concurrent_run_is_refused_and_a_dead_runs_lock_is_not(tmp_path, small_config):
-    store = tmp_path / "locked.zarr"
-    first = subprocess.Popen([sys.executable, "-m", "workflow.cli", "run", "--config", str(small_config), "--store",
-                              str(store), "--serial", "--no-report"], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
-    deadline = time.time() + 120
-    while not (store / LOCK_NAME).exists() and time.time() < deadline:
-        time.sleep(0.1)
-    second = sts_reach("run", "--config", str(small_config), "--store", str(store), "--serial", "--no-report", check=False)
-    assert second.returncode == 3 and "another sts-reach run" in second.stderr
-    first.send_signal(signal.SIGKILL)  # dies holding the lock
-    first.wait()
+    """The first run stops before its first chunk (a test hook), holding the store's lock, so the second
+    run meets a live lock however fast the first would otherwise finish; then it dies holding it."""
+    store, hold = tmp_path / "locked.zarr", tmp_path / "held"
+    first = _run_process(small_config, store, "--serial",
+                         env={"STS_REACH_HOLD_BEFORE_CHUNK": "validation:0", "STS_REACH_HOLD_FILE": str(hold)})
+    try:
+        assert _held_pid(hold, first) == first.pid
+        assert (store / LOCK_NAME).exists()
+        second = sts_reach("run", "--config", str(small_config), "--store", str(store), "--serial", "--no-report",
+                           check=False)
+        assert second.returncode == 3 and "another sts-reach run" in second.stderr
+        first.send_signal(signal.SIGKILL)  # dies holding the lock
+    finally:
+        if first.poll() is None:
+            first.kill()
+        first.communicate()
+    assert first.returncode == -signal.SIGKILL
     assert (store / LOCK_NAME).exists()
     sts_reach("run", "--config", str(small_config), "--store", str(store), "--serial", "--no-report")
     assert not (store / LOCK_NAME).exists()
