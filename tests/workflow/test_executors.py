@@ -11,7 +11,7 @@ from workflow.executors import DaskExecutor, SerialExecutor
 
 
 def _mark(folder: str) -> None:
-    time.sleep(0.5)  # still running when warm_up returns
+    time.sleep(2.0)  # still running when warm_up returns (<0.5 s, asserted), with margin on a loaded machine
     (Path(folder) / str(os.getpid())).write_text("warm")
 
 
