@@ -127,8 +127,7 @@ def _executor(args):
         client = connect(args.scheduler)
         cluster = None
     else:
-        starting, args.starting_cluster = getattr(args, "starting_cluster", None), None
-        cluster = starting.result() if starting else local_cluster(args.workers or os.cpu_count() or 1, dashboard=True)
+        cluster = local_cluster(args.workers or os.cpu_count() or 1, dashboard=True)
         client = Client(cluster)
     print(f"dask: {len(client.scheduler_info()['workers'])} worker(s) at {client.scheduler.address}; "
           f"dashboard {client.dashboard_link}", file=sys.stderr)
@@ -136,44 +135,15 @@ def _executor(args):
 
 
 def _start_workers_early(args, drawing: bool) -> None:
-    """For a local cluster: its workers' imports begin now (:func:`~workflow.executors.start_worker_server`),
-    and the cluster starts in a thread while this one imports the pipeline and reads the configuration
-    (the scheduler mostly waits for its workers meanwhile); :func:`_executor` takes it over."""
+    """For a local cluster: its workers' imports begin now (:func:`~workflow.executors.start_worker_server`)."""
     if not (args.serial or args.scheduler):
-        from concurrent.futures import ThreadPoolExecutor
-
-        from .executors import local_cluster, start_worker_server
+        from .executors import start_worker_server
 
         start_worker_server(drawing=drawing)
-        starter = ThreadPoolExecutor(1, thread_name_prefix="sts-reach-cluster")
-        args.starting_cluster = starter.submit(local_cluster, args.workers or os.cpu_count() or 1, dashboard=True)
-        starter.shutdown(wait=False)
-
-
-def _with_early_cluster(args, command, drawing: bool) -> int:
-    """``command(args)`` with the local cluster started early; closed if the command stops before using it."""
-    _start_workers_early(args, drawing)
-    try:
-        return command(args)
-    finally:
-        _close_unused_cluster(args)
-
-
-def _close_unused_cluster(args) -> None:
-    """The early cluster of a command that stopped before using it (bad input): closed, not left behind."""
-    starting, args.starting_cluster = getattr(args, "starting_cluster", None), None
-    if starting is not None and starting.exception() is None:
-        starting.result().close()
 
 
 def cmd_run(args) -> int:
-    check_output_folder("--store", args.store, existing_file_ok=True)  # a file: the store refuses it (3)
-    if not args.no_report:
-        check_output_folder("--out", args.out)
-    return _with_early_cluster(args, _run, drawing=not args.no_report)  # the report's figures: on the workers
-
-
-def _run(args) -> int:
+    _start_workers_early(args, drawing=not args.no_report)  # the report's figures are drawn on the workers
     from .config import ConfigError, RunConfig
     from .pipeline import run_analysis
 
@@ -183,6 +153,9 @@ def _run(args) -> int:
     except ConfigError as exc:
         print(f"sts-reach: configuration error: {exc}", file=sys.stderr)
         return 2
+    check_output_folder("--store", args.store, existing_file_ok=True)  # a file: the store refuses it (3)
+    if not args.no_report:
+        check_output_folder("--out", args.out)
 
     def work(executor, quiet):
         record = run_analysis(config, args.store, executor, log=_say)
@@ -305,13 +278,7 @@ def cmd_bench(args) -> int:
 
 
 def cmd_compare(args) -> int:
-    check_output_folder("--store", args.store, existing_file_ok=True)
-    if not args.no_report:
-        check_output_folder("--out", args.out)
-    return _with_early_cluster(args, _compare, drawing=False)
-
-
-def _compare(args) -> int:
+    _start_workers_early(args, drawing=False)
     from .compare import run_comparison
     from .config import ConfigError, RunConfig
     from .pool import PoolError, load_pool
@@ -326,6 +293,9 @@ def _compare(args) -> int:
     except ConfigError as exc:
         print(f"sts-reach compare: configuration error: {exc}", file=sys.stderr)
         return 2
+    check_output_folder("--store", args.store, existing_file_ok=True)
+    if not args.no_report:
+        check_output_folder("--out", args.out)
     record = _on_cluster(args, lambda executor, quiet: run_comparison(pool, args.store, executor, log=_say,
                                                                      quiet_executor=quiet))
     if isinstance(record, int):

@@ -98,31 +98,6 @@ def test_a_count_the_configuration_refuses_names_its_key(tmp_path, tiny_config):
     assert _one_line(proc, 2) == "sts-reach bench: configuration error: sampling.samples: must be at least 2, got 1"
 
 
-def test_a_configuration_error_closes_the_cluster_started_meanwhile(tmp_path, tiny_config):
-    """A local cluster starts while the configuration is read (cli._start_workers_early): refused, the
-    command says one line and leaves none of its processes behind (each carries the marker in its
-    environment)."""
-    import psutil
-
-    marker = f"{os.getpid()}-{time.time_ns()}"
-    proc = sts_reach("run", "--config", str(tiny_config), "--store", str(tmp_path / "s.zarr"), "--samples", "1",
-                     "--workers", "1", env={"STS_REACH_TEST_MARKER": marker}, check=False)
-    assert _one_line(proc, 2) == "sts-reach: configuration error: sampling.samples: must be at least 2, got 1"
-
-    def marked():
-        found = []
-        for p in psutil.process_iter():
-            try:
-                if p.environ().get("STS_REACH_TEST_MARKER") == marker:
-                    found.append(p.pid)
-            except (psutil.Error, OSError):
-                pass
-        return found
-
-    assert marked() == []
-    assert not (tmp_path / "s.zarr").exists()
-
-
 def _unwritable_folder(tmp_path: Path) -> Path:
     """A folder this process cannot write in: a read-only one, or (as root, who writes anywhere) /sys."""
     folder = tmp_path / "read-only"
