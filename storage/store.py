@@ -225,14 +225,14 @@ class Store:
         # with Zarr directly: xarray's region write re-read every array's metadata, 0.12-0.16 s for a chunk of 50
         # samples with sensitivities against 0.07-0.10 s
         g = zarr.open_group(self.path / group, mode="r+")
+        opened = {name: g[name] for name in data}
         for name, values in data.items():
-            arr = g[name]
-            if _dims(arr)[0] == "chunk":
-                arr[chunk:chunk + 1] = values[None]
+            if _dims(opened[name])[0] == "chunk":
+                opened[name][chunk:chunk + 1] = values[None]
             else:
-                arr[region] = values
+                opened[name][region] = values
         record = g[COMPLETION]
-        record["chunk_nbytes"][chunk] = self._chunk_file_sizes(group, [chunk])[0]
+        record["chunk_nbytes"][chunk] = self._chunk_file_sizes(group, [chunk], opened)[0]
         _after_chunk_data_hook(self, group, chunk)
         record["chunk_complete"][chunk] = 1
 
@@ -240,13 +240,14 @@ class Store:
         """The chunked arrays of ``group`` whose files the completion record describes."""
         return [str(v) for v in zarr.open_array(self.path / group / COMPLETION / "chunk_array", mode="r")[:]]
 
-    def _chunk_file_sizes(self, group: str, chunks: list[int]) -> np.ndarray:
+    def _chunk_file_sizes(self, group: str, chunks: list[int], opened: dict | None = None) -> np.ndarray:
         """Bytes of each chunked array's file for each of ``chunks``, (len(chunks), n_arrays); 0 where
-        Zarr wrote none (a chunk of only the fill value)."""
+        Zarr wrote none (a chunk of only the fill value). ``opened``: arrays of the group already open."""
         names = self.chunk_arrays(group)
         sizes = np.zeros((len(chunks), len(names)), dtype="i8")
         for j, name in enumerate(names):
-            arr, folder = zarr.open_array(self.path / group / name, mode="r"), self.path / group / name
+            folder = self.path / group / name
+            arr = opened[name] if opened and name in opened else zarr.open_array(folder, mode="r")
             for i, c in enumerate(chunks):
                 f = folder / arr.metadata.encode_chunk_key((c,) + (0,) * (arr.ndim - 1))
                 sizes[i, j] = f.stat().st_size if f.exists() else 0
