@@ -16,13 +16,7 @@ import tempfile
 import time
 from pathlib import Path
 
-HERE = Path(__file__).resolve().parents[1]  # the machine check is this tree's pinned workload, whatever is measured
-CHECK = "from workflow.bench import machine_check; print(machine_check())"
-
-
-def machine_check() -> float:
-    return float(subprocess.run([sys.executable, "-c", CHECK], env={**os.environ, "PYTHONPATH": str(HERE)},
-                                capture_output=True, text=True, check=True).stdout)
+from wall_clock import machine_check  # this folder is the script's first on sys.path
 
 
 def toml(data: dict) -> str:

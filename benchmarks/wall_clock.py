@@ -27,11 +27,15 @@ HERE = Path(__file__).resolve().parents[1]  # the machine check is this tree's p
 CHECK = "from workflow.bench import machine_check; print(machine_check())"
 
 
+def machine_check() -> float:
+    """The machine check of this script's tree, in a fresh process (the other benchmark scripts import it)."""
+    return float(subprocess.run([sys.executable, "-c", CHECK], env={**os.environ, "PYTHONPATH": str(HERE)},
+                                capture_output=True, text=True, check=True).stdout)
+
+
 def _run(checkout: Path, args: list[str], cache: str) -> dict:
     env = {**os.environ, "PYTHONPATH": str(checkout), "NUMBA_CACHE_DIR": cache}
-    check = float(subprocess.run([sys.executable, "-c", CHECK], env={**os.environ, "PYTHONPATH": str(HERE)},
-                                 capture_output=True, text=True,
-                                 check=True).stdout)
+    check = machine_check()
     with tempfile.TemporaryDirectory() as tmp:
         start = time.perf_counter()
         # cwd outside every checkout: `python -m` puts the working directory first on sys.path

@@ -17,8 +17,8 @@ import sys
 import time
 from pathlib import Path
 
-HERE = Path(__file__).resolve().parents[1]
-CHECK = "from workflow.bench import machine_check; print(machine_check())"
+from wall_clock import machine_check  # this folder is the script's first on sys.path
+
 MEASURE = """
 import json, sys, tempfile, time
 import numpy as np
@@ -49,8 +49,7 @@ print(json.dumps({"median_ms": round(1000 * float(np.median(seconds)), 1), "min_
 
 
 def _measure(checkout: Path, writes: int) -> dict:
-    check = float(subprocess.run([sys.executable, "-c", CHECK], env={**os.environ, "PYTHONPATH": str(HERE)},
-                                 capture_output=True, text=True, check=True).stdout)
+    check = machine_check()
     proc = subprocess.run([sys.executable, "-c", MEASURE, str(writes)], env={**os.environ, "PYTHONPATH": str(checkout)},
                           capture_output=True, text=True, check=True, cwd="/")
     return {**json.loads(proc.stdout.strip().splitlines()[-1]), "machine_check_s": check}

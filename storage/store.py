@@ -226,11 +226,11 @@ class Store:
         # samples with sensitivities against 0.07-0.10 s
         g = zarr.open_group(self.path / group, mode="r+")
         opened = {name: g[name] for name in data}
-        for name, values in data.items():
-            if _dims(opened[name])[0] == "chunk":
-                opened[name][chunk:chunk + 1] = values[None]
+        for name, arr in opened.items():
+            if _dims(arr)[0] == "chunk":
+                arr[chunk:chunk + 1] = data[name][None]
             else:
-                opened[name][region] = values
+                arr[region] = data[name]
         record = g[COMPLETION]
         record["chunk_nbytes"][chunk] = self._chunk_file_sizes(group, [chunk], opened)[0]
         _after_chunk_data_hook(self, group, chunk)
@@ -243,11 +243,11 @@ class Store:
     def _chunk_file_sizes(self, group: str, chunks: list[int], opened: dict | None = None) -> np.ndarray:
         """Bytes of each chunked array's file for each of ``chunks``, (len(chunks), n_arrays); 0 where
         Zarr wrote none (a chunk of only the fill value). ``opened``: arrays of the group already open."""
-        names = self.chunk_arrays(group)
+        names, opened = self.chunk_arrays(group), opened or {}
         sizes = np.zeros((len(chunks), len(names)), dtype="i8")
         for j, name in enumerate(names):
             folder = self.path / group / name
-            arr = opened[name] if opened and name in opened else zarr.open_array(folder, mode="r")
+            arr = opened[name] if name in opened else zarr.open_array(folder, mode="r")
             for i, c in enumerate(chunks):
                 f = folder / arr.metadata.encode_chunk_key((c,) + (0,) * (arr.ndim - 1))
                 sizes[i, j] = f.stat().st_size if f.exists() else 0
