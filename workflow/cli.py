@@ -158,7 +158,10 @@ def cmd_run(args) -> int:
         check_output_folder("--out", args.out)
 
     def work(executor, quiet):
-        record = run_analysis(config, args.store, executor, log=_say)
+        from .tasks import DPI, warm_up_drawing
+
+        record = run_analysis(config, args.store, executor, log=_say,
+                              warm_ups=() if args.no_report else ((warm_up_drawing, (DPI,)),))
         print(json.dumps({"store": str(args.store), "timings_s": record.timings, "vertices": record.vertices,
                           "failed_samples": record.failed_samples,
                           "computed_chunks": {g: len(c) for g, c in record.computed_chunks.items()}}, indent=2),
@@ -178,7 +181,9 @@ def cmd_run(args) -> int:
 
 
 def _say(message: str) -> None:
-    print(message, file=sys.stderr)
+    from .executors import log_line
+
+    log_line(message)
 
 
 def _on_cluster(args, work):

@@ -18,7 +18,8 @@ class SerialExecutor:
 
     threads: int | None = None
 
-    def map(self, fn: Callable, args: Iterable[tuple], label: str = "") -> list[Any]:
+    def map(self, fn: Callable, args: Iterable[tuple], label: str = "", priority: int = 0) -> list[Any]:
+        """fn(*a) for each ``a`` of ``args``, in order (``priority``: for a cluster's scheduling only)."""
         args, out = list(args), []
         tty = sys.stderr.isatty()
         if label and args and not tty:
@@ -106,18 +107,24 @@ def local_cluster(n_workers: int, *, dashboard: bool = False):
         return LocalCluster(**kwargs)
 
 
+def log_line(text: str) -> None:
+    """One line on stderr in one write, whole beside the lines of other threads (print writes the newline apart)."""
+    sys.stderr.write(text + "\n")
+    sys.stderr.flush()
+
+
 def log_progress(futures: list, label: str) -> None:
     """Progress for a log file or a batch job (stderr not a terminal): one line when the phase starts
     and one per tenth of its tasks, no carriage returns."""
     from distributed import as_completed
 
     n = len(futures)
-    print(f"{label}: 0/{n} tasks", file=sys.stderr, flush=True)
+    log_line(f"{label}: 0/{n} tasks")
     tenth = 0
     for k, _ in enumerate(as_completed(futures), start=1):
         if 10 * k // n > tenth:
             tenth = 10 * k // n
-            print(f"{label}: {k}/{n} tasks ({10 * tenth} %)", file=sys.stderr, flush=True)
+            log_line(f"{label}: {k}/{n} tasks ({10 * tenth} %)")
 
 
 class DaskExecutor:
@@ -132,13 +139,14 @@ class DaskExecutor:
     def threads(self) -> int:
         return 1
 
-    def map(self, fn: Callable, args: Iterable[tuple], label: str = "") -> list[Any]:
+    def map(self, fn: Callable, args: Iterable[tuple], label: str = "", priority: int = 0) -> list[Any]:
         """fn(*a) for each ``a`` of ``args``, in order; each task is submitted as ``args`` yields it (a
-        generator may prepare the next ones while the first run)."""
+        generator may prepare the next ones while the first run). ``priority``: Dask's (higher runs first
+        among the tasks ready on a worker)."""
         from distributed import progress
 
         batch = uuid.uuid4().hex  # keys unique to this call: a finished call's keys are never reused
-        futures = [self.client.submit(fn, *a, threads=1, retries=self.retries, pure=False,
+        futures = [self.client.submit(fn, *a, threads=1, retries=self.retries, pure=False, priority=priority,
                                       key=f"{label or fn.__name__}-{k}-{batch}") for k, a in enumerate(args)]
         if not futures:
             return []

@@ -12,10 +12,12 @@ import hashlib
 import json
 import time
 import warnings
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass, field
+from functools import partial
 from importlib.metadata import PackageNotFoundError, version
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import xarray as xr
@@ -238,12 +240,15 @@ def bounds_dataset(config: RunConfig, bounds: dict, lower: np.ndarray, upper: np
     return make_dataset(config.schema, group, {**data, **(extra or {})}, config.description.t_eval)
 
 
-def run_analysis(config: RunConfig, store_path: str | Path, executor, log=print) -> RunRecord:
+def run_analysis(config: RunConfig, store_path: str | Path, executor, log=print,
+                 warm_ups: Sequence[tuple[Callable, tuple]] = ()) -> RunRecord:
     """The analysis of ``config`` into ``store_path``; resumes whatever is already there. One run at a time
-    per store (a lock that a dead run does not leave behind)."""
+    per store (a lock that a dead run does not leave behind). ``warm_ups``: (fn, args) of what the caller
+    does next on the cluster (the report's drawing), sent to every worker when the integrations end, while
+    this process computes the sampled bounds and Proposition 1 and the workers have nothing else to do."""
     store = open_store(config, store_path)
     with RunLock(store.path):
-        return _run_analysis(config, store, executor, log)
+        return _run_analysis(config, store, executor, log, warm_ups)
 
 
 def integration_tasks(config: RunConfig, store: Store, record: RunRecord, log) -> Iterator[tuple]:
@@ -267,13 +272,16 @@ def integration_tasks(config: RunConfig, store: Store, record: RunRecord, log) -
         yield from ((str(store.path), config.to_json(), group, c) for c in pending[group])
 
 
-def _run_analysis(config: RunConfig, store: Store, executor, log) -> RunRecord:
+def _run_analysis(config: RunConfig, store: Store, executor, log, warm_ups: Sequence[tuple[Callable, tuple]] = ()
+                  ) -> RunRecord:
     record = RunRecord()
     executor.warm_up(warm_up_run, config.to_json(), packed_config(config), share=True)
     start = time.perf_counter()  # the integrations' phase includes P_b's template, made while they start
     record.task_summaries = executor.map(run_chunk, integration_tasks(config, store, record, log),
                                          label="integrations")
     record.phase("integrations", start)
+    for fn, args in warm_ups:
+        executor.warm_up(fn, *args)
     return derived_groups(config, store, executor, record, log)
 
 
@@ -318,10 +326,16 @@ def derived_groups(config: RunConfig, store: Store, executor, record: RunRecord,
             attrs["holdout"] = json.dumps(holdout_of(config, store, executor, oa.lower, oa.upper, record, log))
         store.write_group("bounds", bounds_dataset(config, bounds, oa.lower, oa.upper, oa.d),
                           attrs={**attrs, "timings": json.dumps(record.timings)})
-    if "convergence" in missing:
-        oa = convergence_phase(config, store, executor, edges, nested, evaluate, record, log, checked, oa)
-    if "falsified" in missing:
-        refinement_phase(config, store, executor, bounds, evaluate, record, log, checked, oa)
+    refine = (partial(refinement_phase, config, store, executor, bounds, evaluate, record, log, checked)
+              if "falsified" in missing else None)
+    commit = None
+    if "convergence" in missing:  # with the refinement alongside, whose group is written after this one
+        oa, commit = convergence_phase(config, store, executor, edges, nested, evaluate, record, log, checked, oa,
+                                       alongside=refine)
+    elif refine is not None:
+        commit = refine(oa)
+    if commit is not None:
+        commit()
     if "guaranteed" in missing:
         guaranteed_phase(config, store, bounds, record, log)
     return record
@@ -356,18 +370,18 @@ def _bounds_key(lower: np.ndarray, upper: np.ndarray) -> bytes:
 
 
 def check_groups(config: RunConfig, store: Store, executor, groups: list[str], bounds: list, label: str,
-                 checked: dict | None = None) -> dict[str, list[Found]]:
+                 checked: dict | None = None, priority: int = 0) -> dict[str, list[Found]]:
     """Every stored trajectory of ``groups`` against each of ``bounds`` [(lower, upper) (T, n_x + n_y + n_u)], chunk
     by chunk as tasks: per group, one :class:`~sts_core.refinement.Found` per bounds. ``checked`` (group, bounds
     digest) → Found, within one run, is read and filled: a group is checked against the same bounds once (the
-    refinement's first check is the convergence study's last)."""
+    refinement's first check is the convergence study's last). ``priority``: the tasks' (Dask's; higher first)."""
     tr = config["trust"]
     checked = {} if checked is None else checked
     keys = [_bounds_key(lo, up) for lo, up in bounds]
     todo = {g: [k for k, key in enumerate(keys) if (g, key) not in checked] for g in groups}
     tasks = [(str(store.path), config.to_json(), g, c, [bounds[k] for k in todo[g]], tr["rtol"], tr["atol"])
              for g in groups if todo[g] for c in range(store.group_attrs(g)["n_chunks"])]
-    results = executor.map(check_chunk, tasks, label=label)
+    results = executor.map(check_chunk, tasks, label=label, priority=priority)
     for g in groups:
         mine = [r for t, r in zip(tasks, results) if t[2] == g]
         for j, k in enumerate(todo[g]):
@@ -382,33 +396,49 @@ def check_groups(config: RunConfig, store: Store, executor, groups: list[str], b
 
 
 def convergence_phase(config: RunConfig, store: Store, executor, edges: list[int], nested: list[dict], evaluate,
-                      record: RunRecord, log, checked: dict | None = None, last: OverApproximation | None = None
-                      ) -> OverApproximation:
+                      record: RunRecord, log, checked: dict | None = None, last: OverApproximation | None = None,
+                      alongside: Callable[[OverApproximation], Any] | None = None) -> tuple[OverApproximation, Any]:
     """Proposition 1 from the first N samples of P_b for each N of ``edges``, and how many box corners
     leave each: whether the sample count sufficed (the ``convergence`` group). ``last``: the one of all
-    samples, when computed already; returned."""
-    start = time.perf_counter()
+    samples, when computed already. ``alongside(last)``: what runs at the same time (the refinement,
+    whose first check, of the corners against ``last``, is this study's last, shared through
+    ``checked``): the smaller N's are then computed in a thread of this process and their checks run at a
+    lower priority, in the workers' gaps. Returns ``last`` and what ``alongside`` returned."""
     pr = config.description
-    oas = [over_approximate(*stack_bounds(b), pr.box.lower, pr.box.upper, evaluate) for b in nested[:-1]]
-    oas.append(last if last is not None else over_approximate(*stack_bounds(nested[-1]), pr.box.lower, pr.box.upper,
-                                                              evaluate))
+    last = last if last is not None else over_approximate(*stack_bounds(nested[-1]), pr.box.lower, pr.box.upper,
+                                                          evaluate)
+    corners = store.has_group("corners")
+    spent = [0.0]
+
+    def smaller() -> list[OverApproximation]:
+        start = time.perf_counter()
+        oas = [over_approximate(*stack_bounds(b), pr.box.lower, pr.box.upper, evaluate) for b in nested[:-1]]
+        if corners and alongside is not None:
+            check_groups(config, store, executor, ["corners"], [(oa.lower, oa.upper) for oa in oas],
+                         "convergence: corners", checked, priority=-1)
+        spent[0] = time.perf_counter() - start
+        return oas
+
+    oas, other = (smaller(), None) if alongside is None else executor.together([smaller, lambda: alongside(last)])
+    start = time.perf_counter()
+    oas.append(last)
     data: dict[str, np.ndarray] = {}
     for sym, _, sl in systems(config):
         data[f"{sym}_lower"] = np.stack([oa.lower[:, sl] for oa in oas])
         data[f"{sym}_upper"] = np.stack([oa.upper[:, sl] for oa in oas])
-    if store.has_group("corners"):
+    if corners:  # with ``alongside``, every one of them checked already
         found = check_groups(config, store, executor, ["corners"], [(oa.lower, oa.upper) for oa in oas],
                              "convergence: corners", checked)["corners"]
         for sym in ("x", "y", "u", "any"):
             data[f"corners_leaving_{sym}"] = np.array([f.counts[sym] for f in found], dtype=np.int64)
     ds = make_dataset(config.schema, "convergence", data, pr.t_eval).assign_coords(
         n_samples=np.array(edges, dtype=np.int64))
-    n_corners = int(store.group_attrs("corners")["n_samples"]) if store.has_group("corners") else 0
+    n_corners = int(store.group_attrs("corners")["n_samples"]) if corners else 0
     store.write_group("convergence", ds, attrs={"n_corners": n_corners})
-    record.phase("convergence in N", start)
+    record.timings["convergence in N"] = round(spent[0] + time.perf_counter() - start, 3)
     log("convergence: N = " + ", ".join(str(e) for e in edges)
         + (", corners leaving: " + ", ".join(str(int(v)) for v in data["corners_leaving_any"]) if n_corners else ""))
-    return oas[-1]
+    return last, other
 
 
 def _found_record(found: Found, t: np.ndarray, names: tuple[str, ...], top: int = 10) -> dict:
@@ -447,10 +477,11 @@ def holdout_of(config: RunConfig, store: Store, executor, lower: np.ndarray, upp
 
 
 def refinement_phase(config: RunConfig, store: Store, executor, bounds: dict, evaluate, record: RunRecord, log,
-                     checked: dict | None = None, oa: OverApproximation | None = None) -> None:
+                     checked: dict | None = None, oa: OverApproximation | None = None) -> Callable[[], None]:
     """The counterexample-guided loop of :func:`sts_core.refinement.refine` on the stored trajectories
     (P_b and the corners; P_s as the holdout set), with the falsification searches and the witness
-    segments as tasks, into the ``falsified`` group with a record of every round."""
+    segments as tasks. Returns the write of its ``falsified`` group, with a record of every round (the
+    caller's, once the groups before it are written)."""
     start = time.perf_counter()
     pr = config.description
     f, tr = config["falsification"], config["trust"]
@@ -508,11 +539,14 @@ def refinement_phase(config: RunConfig, store: Store, executor, bounds: dict, ev
         for sym, _, sl in systems(config):
             extra[f"{sym}_held_out_lower"] = result.holdout_lower[:, sl]
             extra[f"{sym}_held_out_upper"] = result.holdout_upper[:, sl]
-    store.write_group("falsified", bounds_dataset(config, widened, result.lower, result.upper, result.oa.d, "falsified",
-                                                  extra),
-                      attrs={"record": json.dumps(rec)})
+    ds = bounds_dataset(config, widened, result.lower, result.upper, result.oa.d, "falsified", extra)
     record.phase("refinement", start)
-    log(f"refinement: {len(result.rounds)} round(s), converged: {result.converged}"
-        + ("" if result.converged else " — BUDGET EXHAUSTED: known trajectories still leave the bounds")
-        + (f"; holdout: {rec['holdout']['any']['k']} of {rec['holdout']['M']} leave, "
-           f"epsilon = {rec['holdout']['any']['epsilon']:.4g} at beta = {tr['beta']:g}" if rec["holdout"] else ""))
+
+    def commit() -> None:
+        store.write_group("falsified", ds, attrs={"record": json.dumps(rec)})
+        log(f"refinement: {len(result.rounds)} round(s), converged: {result.converged}"
+            + ("" if result.converged else " — BUDGET EXHAUSTED: known trajectories still leave the bounds")
+            + (f"; holdout: {rec['holdout']['any']['k']} of {rec['holdout']['M']} leave, "
+               f"epsilon = {rec['holdout']['any']['epsilon']:.4g} at beta = {tr['beta']:g}" if rec["holdout"] else ""))
+
+    return commit
