@@ -18,8 +18,7 @@ class SerialExecutor:
 
     threads: int | None = None
 
-    def map(self, fn: Callable, args: Iterable[tuple], label: str = "", priority: int = 0) -> list[Any]:
-        """fn(*a) for each ``a`` of ``args``, in order (``priority``: for a cluster's scheduling only)."""
+    def map(self, fn: Callable, args: Iterable[tuple], label: str = "") -> list[Any]:
         args, out = list(args), []
         tty = sys.stderr.isatty()
         if label and args and not tty:
@@ -139,14 +138,13 @@ class DaskExecutor:
     def threads(self) -> int:
         return 1
 
-    def map(self, fn: Callable, args: Iterable[tuple], label: str = "", priority: int = 0) -> list[Any]:
+    def map(self, fn: Callable, args: Iterable[tuple], label: str = "") -> list[Any]:
         """fn(*a) for each ``a`` of ``args``, in order; each task is submitted as ``args`` yields it (a
-        generator may prepare the next ones while the first run). ``priority``: Dask's (higher runs first
-        among the tasks ready on a worker)."""
+        generator may prepare the next ones while the first run)."""
         from distributed import progress
 
         batch = uuid.uuid4().hex  # keys unique to this call: a finished call's keys are never reused
-        futures = [self.client.submit(fn, *a, threads=1, retries=self.retries, pure=False, priority=priority,
+        futures = [self.client.submit(fn, *a, threads=1, retries=self.retries, pure=False,
                                       key=f"{label or fn.__name__}-{k}-{batch}") for k, a in enumerate(args)]
         if not futures:
             return []

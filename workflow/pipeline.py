@@ -14,10 +14,8 @@ import time
 import warnings
 from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass, field
-from functools import partial
 from importlib.metadata import PackageNotFoundError, version
 from pathlib import Path
-from typing import Any
 
 import numpy as np
 import xarray as xr
@@ -326,16 +324,10 @@ def derived_groups(config: RunConfig, store: Store, executor, record: RunRecord,
             attrs["holdout"] = json.dumps(holdout_of(config, store, executor, oa.lower, oa.upper, record, log))
         store.write_group("bounds", bounds_dataset(config, bounds, oa.lower, oa.upper, oa.d),
                           attrs={**attrs, "timings": json.dumps(record.timings)})
-    refine = (partial(refinement_phase, config, store, executor, bounds, evaluate, record, log, checked)
-              if "falsified" in missing else None)
-    commit = None
-    if "convergence" in missing:  # with the refinement alongside, whose group is written after this one
-        oa, commit = convergence_phase(config, store, executor, edges, nested, evaluate, record, log, checked, oa,
-                                       alongside=refine)
-    elif refine is not None:
-        commit = refine(oa)
-    if commit is not None:
-        commit()
+    if "convergence" in missing:
+        oa = convergence_phase(config, store, executor, edges, nested, evaluate, record, log, checked, oa)
+    if "falsified" in missing:
+        refinement_phase(config, store, executor, bounds, evaluate, record, log, checked, oa)
     if "guaranteed" in missing:
         guaranteed_phase(config, store, bounds, record, log)
     return record
@@ -370,18 +362,18 @@ def _bounds_key(lower: np.ndarray, upper: np.ndarray) -> bytes:
 
 
 def check_groups(config: RunConfig, store: Store, executor, groups: list[str], bounds: list, label: str,
-                 checked: dict | None = None, priority: int = 0) -> dict[str, list[Found]]:
+                 checked: dict | None = None) -> dict[str, list[Found]]:
     """Every stored trajectory of ``groups`` against each of ``bounds`` [(lower, upper) (T, n_x + n_y + n_u)], chunk
     by chunk as tasks: per group, one :class:`~sts_core.refinement.Found` per bounds. ``checked`` (group, bounds
     digest) → Found, within one run, is read and filled: a group is checked against the same bounds once (the
-    refinement's first check is the convergence study's last). ``priority``: the tasks' (Dask's; higher first)."""
+    refinement's first check is the convergence study's last)."""
     tr = config["trust"]
     checked = {} if checked is None else checked
     keys = [_bounds_key(lo, up) for lo, up in bounds]
     todo = {g: [k for k, key in enumerate(keys) if (g, key) not in checked] for g in groups}
     tasks = [(str(store.path), config.to_json(), g, c, [bounds[k] for k in todo[g]], tr["rtol"], tr["atol"])
              for g in groups if todo[g] for c in range(store.group_attrs(g)["n_chunks"])]
-    results = executor.map(check_chunk, tasks, label=label, priority=priority)
+    results = executor.map(check_chunk, tasks, label=label)
     for g in groups:
         mine = [r for t, r in zip(tasks, results) if t[2] == g]
         for j, k in enumerate(todo[g]):
@@ -396,49 +388,33 @@ def check_groups(config: RunConfig, store: Store, executor, groups: list[str], b
 
 
 def convergence_phase(config: RunConfig, store: Store, executor, edges: list[int], nested: list[dict], evaluate,
-                      record: RunRecord, log, checked: dict | None = None, last: OverApproximation | None = None,
-                      alongside: Callable[[OverApproximation], Any] | None = None) -> tuple[OverApproximation, Any]:
+                      record: RunRecord, log, checked: dict | None = None, last: OverApproximation | None = None
+                      ) -> OverApproximation:
     """Proposition 1 from the first N samples of P_b for each N of ``edges``, and how many box corners
     leave each: whether the sample count sufficed (the ``convergence`` group). ``last``: the one of all
-    samples, when computed already. ``alongside(last)``: what runs at the same time (the refinement,
-    whose first check, of the corners against ``last``, is this study's last, shared through
-    ``checked``): the smaller N's are then computed in a thread of this process and their checks run at a
-    lower priority, in the workers' gaps. Returns ``last`` and what ``alongside`` returned."""
-    pr = config.description
-    last = last if last is not None else over_approximate(*stack_bounds(nested[-1]), pr.box.lower, pr.box.upper,
-                                                          evaluate)
-    corners = store.has_group("corners")
-    spent = [0.0]
-
-    def smaller() -> list[OverApproximation]:
-        start = time.perf_counter()
-        oas = [over_approximate(*stack_bounds(b), pr.box.lower, pr.box.upper, evaluate) for b in nested[:-1]]
-        if corners and alongside is not None:
-            check_groups(config, store, executor, ["corners"], [(oa.lower, oa.upper) for oa in oas],
-                         "convergence: corners", checked, priority=-1)
-        spent[0] = time.perf_counter() - start
-        return oas
-
-    oas, other = (smaller(), None) if alongside is None else executor.together([smaller, lambda: alongside(last)])
+    samples, when computed already; returned."""
     start = time.perf_counter()
-    oas.append(last)
+    pr = config.description
+    oas = [over_approximate(*stack_bounds(b), pr.box.lower, pr.box.upper, evaluate) for b in nested[:-1]]
+    oas.append(last if last is not None else over_approximate(*stack_bounds(nested[-1]), pr.box.lower, pr.box.upper,
+                                                              evaluate))
     data: dict[str, np.ndarray] = {}
     for sym, _, sl in systems(config):
         data[f"{sym}_lower"] = np.stack([oa.lower[:, sl] for oa in oas])
         data[f"{sym}_upper"] = np.stack([oa.upper[:, sl] for oa in oas])
-    if corners:  # with ``alongside``, every one of them checked already
+    if store.has_group("corners"):
         found = check_groups(config, store, executor, ["corners"], [(oa.lower, oa.upper) for oa in oas],
                              "convergence: corners", checked)["corners"]
         for sym in ("x", "y", "u", "any"):
             data[f"corners_leaving_{sym}"] = np.array([f.counts[sym] for f in found], dtype=np.int64)
     ds = make_dataset(config.schema, "convergence", data, pr.t_eval).assign_coords(
         n_samples=np.array(edges, dtype=np.int64))
-    n_corners = int(store.group_attrs("corners")["n_samples"]) if corners else 0
+    n_corners = int(store.group_attrs("corners")["n_samples"]) if store.has_group("corners") else 0
     store.write_group("convergence", ds, attrs={"n_corners": n_corners})
-    record.timings["convergence in N"] = round(spent[0] + time.perf_counter() - start, 3)
+    record.phase("convergence in N", start)
     log("convergence: N = " + ", ".join(str(e) for e in edges)
         + (", corners leaving: " + ", ".join(str(int(v)) for v in data["corners_leaving_any"]) if n_corners else ""))
-    return last, other
+    return oas[-1]
 
 
 def _found_record(found: Found, t: np.ndarray, names: tuple[str, ...], top: int = 10) -> dict:
@@ -477,11 +453,10 @@ def holdout_of(config: RunConfig, store: Store, executor, lower: np.ndarray, upp
 
 
 def refinement_phase(config: RunConfig, store: Store, executor, bounds: dict, evaluate, record: RunRecord, log,
-                     checked: dict | None = None, oa: OverApproximation | None = None) -> Callable[[], None]:
+                     checked: dict | None = None, oa: OverApproximation | None = None) -> None:
     """The counterexample-guided loop of :func:`sts_core.refinement.refine` on the stored trajectories
     (P_b and the corners; P_s as the holdout set), with the falsification searches and the witness
-    segments as tasks. Returns the write of its ``falsified`` group, with a record of every round (the
-    caller's, once the groups before it are written)."""
+    segments as tasks, into the ``falsified`` group with a record of every round."""
     start = time.perf_counter()
     pr = config.description
     f, tr = config["falsification"], config["trust"]
@@ -539,14 +514,11 @@ def refinement_phase(config: RunConfig, store: Store, executor, bounds: dict, ev
         for sym, _, sl in systems(config):
             extra[f"{sym}_held_out_lower"] = result.holdout_lower[:, sl]
             extra[f"{sym}_held_out_upper"] = result.holdout_upper[:, sl]
-    ds = bounds_dataset(config, widened, result.lower, result.upper, result.oa.d, "falsified", extra)
+    store.write_group("falsified", bounds_dataset(config, widened, result.lower, result.upper, result.oa.d, "falsified",
+                                                  extra),
+                      attrs={"record": json.dumps(rec)})
     record.phase("refinement", start)
-
-    def commit() -> None:
-        store.write_group("falsified", ds, attrs={"record": json.dumps(rec)})
-        log(f"refinement: {len(result.rounds)} round(s), converged: {result.converged}"
-            + ("" if result.converged else " — BUDGET EXHAUSTED: known trajectories still leave the bounds")
-            + (f"; holdout: {rec['holdout']['any']['k']} of {rec['holdout']['M']} leave, "
-               f"epsilon = {rec['holdout']['any']['epsilon']:.4g} at beta = {tr['beta']:g}" if rec["holdout"] else ""))
-
-    return commit
+    log(f"refinement: {len(result.rounds)} round(s), converged: {result.converged}"
+        + ("" if result.converged else " — BUDGET EXHAUSTED: known trajectories still leave the bounds")
+        + (f"; holdout: {rec['holdout']['any']['k']} of {rec['holdout']['M']} leave, "
+           f"epsilon = {rec['holdout']['any']['epsilon']:.4g} at beta = {tr['beta']:g}" if rec["holdout"] else ""))
