@@ -465,24 +465,29 @@ def report_from_store(store_path: str | Path, out_dir: Path, max_figure_samples:
         config = RunConfig.from_dict(json.loads(attrs["config"]))
     tol = {"rtol": config["trust"]["rtol"], "atol": config["trust"]["atol"]}
     targets = tuple(g for g in ("bounds", "falsified") if g in stored)
-    checks = {}  # the containment of the simulated groups, on the workers while this process reads the groups
-    for g in ("validation", "corners"):  # the validation's first: the figures wait for it, the corners' only the end
-        if g in stored:
-            args = (str(path), g, targets, tol["rtol"], tol["atol"])
-            checks[g] = executor.submit(group_containment, *args) if executor is not None else group_containment(*args)
-    result = executor.result if executor is not None else (lambda c: c)
-    # Matplotlib's import (~0.4 s) while this thread reads the groups and waits for the checks
-    threading.Thread(target=importlib.import_module, args=(f"{__package__}.figures",), daemon=True).start()
+    checks = {}  # with an executor: the simulated groups' containment, on the workers while this process reads
+    if executor is not None:
+        for g in ("validation", "corners"):  # the validation's first: the figures wait for it, the corners' the end
+            if g in stored:
+                checks[g] = executor.submit(group_containment, str(path), g, targets, tol["rtol"], tol["atol"])
+        # and Matplotlib's import (~0.4 s) while this thread reads the groups and waits for the checks
+        threading.Thread(target=importlib.import_module, args=(f"{__package__}.figures",), daemon=True).start()
     lazy = {g: open_group(path, g) for g in stored - {"samples", "corners"}}  # of those two, their sizes only
     groups = {g: lazy[g].load() for g in ("reference", "bounds", "falsified") if g in lazy}
+
+    def containment(group: str) -> dict:
+        if executor is not None:
+            return executor.result(checks[group])
+        return S.containment_of(open_group(path, group), {k: groups[k] for k in targets}, **tol)
+
     bounds = groups["bounds"]
     final_name = S.final_name(groups)
     description = config.description
     contained = contained_final = None
     harder: dict = {}
     validation_counts = None
-    if "validation" in checks:
-        c = result(checks["validation"])
+    if "validation" in stored:
+        c = containment("validation")
         outside = c["bounds"].pop("outside_samples")
         if "falsified" in c:
             c["falsified"].pop("outside_samples")
@@ -493,8 +498,8 @@ def report_from_store(store_path: str | Path, out_dir: Path, max_figure_samples:
         validation_counts = (n, int((lazy["validation"]["status"] != 0).sum()))
 
     def harder_sections() -> dict:  # write_report calls it once the figures are drawing (the corners' task meanwhile)
-        if "corners" in checks:
-            c = result(checks["corners"])
+        if "corners" in stored:
+            c = containment("corners")
             harder["corners_in_bounds"] = {k: v for k, v in c["bounds"].items() if k != "outside_samples"}
             if "falsified" in c:
                 harder["corners_in_falsified"] = {k: v for k, v in c["falsified"].items() if k != "outside_samples"}
