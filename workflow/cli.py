@@ -158,10 +158,7 @@ def cmd_run(args) -> int:
         check_output_folder("--out", args.out)
 
     def work(executor, quiet):
-        from .tasks import DPI, warm_up_drawing
-
-        record = run_analysis(config, args.store, executor, log=_say,
-                              warm_ups=() if args.no_report else ((warm_up_drawing, (DPI,)),))
+        record = run_analysis(config, args.store, executor, log=_say)
         print(json.dumps({"store": str(args.store), "timings_s": record.timings, "vertices": record.vertices,
                           "failed_samples": record.failed_samples,
                           "computed_chunks": {g: len(c) for g, c in record.computed_chunks.items()}}, indent=2),

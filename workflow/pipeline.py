@@ -12,7 +12,7 @@ import hashlib
 import json
 import time
 import warnings
-from collections.abc import Callable, Iterator, Sequence
+from collections.abc import Iterator
 from dataclasses import dataclass, field
 from importlib.metadata import PackageNotFoundError, version
 from pathlib import Path
@@ -238,15 +238,12 @@ def bounds_dataset(config: RunConfig, bounds: dict, lower: np.ndarray, upper: np
     return make_dataset(config.schema, group, {**data, **(extra or {})}, config.description.t_eval)
 
 
-def run_analysis(config: RunConfig, store_path: str | Path, executor, log=print,
-                 warm_ups: Sequence[tuple[Callable, tuple]] = ()) -> RunRecord:
+def run_analysis(config: RunConfig, store_path: str | Path, executor, log=print) -> RunRecord:
     """The analysis of ``config`` into ``store_path``; resumes whatever is already there. One run at a time
-    per store (a lock that a dead run does not leave behind). ``warm_ups``: (fn, args) of what the caller
-    does next on the cluster (the report's drawing), sent to every worker when the integrations end, while
-    this process computes the sampled bounds and Proposition 1 and the workers have nothing else to do."""
+    per store (a lock that a dead run does not leave behind)."""
     store = open_store(config, store_path)
     with RunLock(store.path):
-        return _run_analysis(config, store, executor, log, warm_ups)
+        return _run_analysis(config, store, executor, log)
 
 
 def integration_tasks(config: RunConfig, store: Store, record: RunRecord, log) -> Iterator[tuple]:
@@ -270,16 +267,13 @@ def integration_tasks(config: RunConfig, store: Store, record: RunRecord, log) -
         yield from ((str(store.path), config.to_json(), group, c) for c in pending[group])
 
 
-def _run_analysis(config: RunConfig, store: Store, executor, log, warm_ups: Sequence[tuple[Callable, tuple]] = ()
-                  ) -> RunRecord:
+def _run_analysis(config: RunConfig, store: Store, executor, log) -> RunRecord:
     record = RunRecord()
     executor.warm_up(warm_up_run, config.to_json(), packed_config(config), share=True)
     start = time.perf_counter()  # the integrations' phase includes P_b's template, made while they start
     record.task_summaries = executor.map(run_chunk, integration_tasks(config, store, record, log),
                                          label="integrations")
     record.phase("integrations", start)
-    for fn, args in warm_ups:
-        executor.warm_up(fn, *args)
     return derived_groups(config, store, executor, record, log)
 
 

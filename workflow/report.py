@@ -18,30 +18,27 @@ Datasets (as stored, see ``storage/schema.py``: angles in radians) and writes in
 
 from __future__ import annotations
 
-import importlib
 import json
 import pickle
-import threading
 import time as _time
 from pathlib import Path
-from typing import TYPE_CHECKING, Any, Callable, Mapping
+from typing import Any, Callable, Mapping
 
 import numpy as np
 import xarray as xr
 import zarr
+from matplotlib.figure import Figure
 
 from sts_core.description import SYMBOLS, Components, ProblemDescription
 from storage.store import open_group
 
+from . import figures as F
 from . import summary as S
 from .summary import drawn_indices  # noqa: F401 (re-exported: the report's choice of drawn trajectories)
-from .tasks import DPI, group_containment, render_png
-
-if TYPE_CHECKING:
-    from matplotlib.figure import Figure
 
 __all__ = ["write_report", "report_from_store", "drawn_indices", "figure_captions", "PAPER_TIMINGS_H"]
 
+DPI = 110
 
 # The paper's timings (section "Numerical application"), printed beside ours for the STS system only.
 PAPER_TIMINGS_H = {"total": 5.9, "sensitivities (500 samples)": 1.05, "S^x bounds and r^x": 1.92,
@@ -100,6 +97,8 @@ class _Drawing:
         if self.executor is None:
             fig.savefig(path, dpi=DPI, format="png")
         else:
+            from .tasks import render_png
+
             # pickled here, before this thread touches the figure again (dask would pickle it in its own thread)
             self.pending.append((path, self.executor.submit(render_png, pickle.dumps(fig), DPI)))
         return path
@@ -304,8 +303,6 @@ def write_report(groups: dict[str, xr.Dataset], out_dir: Path, *, claims: list[d
     that returns it, called once the figures are drawing); ``extra``: further
     summary.json keys. ``executor`` (:mod:`workflow.executors`): draw the PNGs as its tasks.
     """
-    from . import figures as F  # Matplotlib, imported here (report_from_store: while its checks run)
-
     t_start = _time.perf_counter()
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
@@ -442,52 +439,48 @@ def report_from_store(store_path: str | Path, out_dir: Path, max_figure_samples:
     Containment reads the validation and corner groups chunk by chunk; the figures load at most
     ``max_figure_samples`` validation trajectories (every one leaving the bounds first), so memory does
     not grow with the number of samples. ``config``: the store's configuration when already built (the
-    run that made the store), else built from the store. ``executor``: draw the figures as its tasks (on
-    workers that :func:`~workflow.tasks.warm_up_drawing` ran on: ``run_analysis(warm_ups=...)``)."""
+    run that made the store), else built from the store. ``executor``: draw the figures as its tasks."""
     path = Path(store_path)
     if not (path / "zarr.json").exists():
         raise FileNotFoundError(f"{path}: no sts-reach store here")
-    attrs = dict(zarr.open_group(path, mode="r").attrs)
-    if attrs.get("kind") == "sts-reach comparison":
+    if zarr.open_group(path, mode="r").attrs.get("kind") == "sts-reach comparison":
         from .compare_report import comparison_report
 
         if not (path / "ranking" / "zarr.json").exists():
             raise FileNotFoundError(f"{path}: the comparison has not finished (no ranking group); run "
                                     "`sts-reach compare` again")
         return comparison_report(path, Path(out_dir))
-    stored = {g for g in ("reference", "samples", "bounds", "validation", "corners", "convergence", "falsified",
-                          "guaranteed") if (path / g / "zarr.json").exists()}
-    if "bounds" not in stored:
+    lazy = {g: ds for g in ("reference", "samples", "bounds", "validation", "corners", "convergence", "falsified",
+                            "guaranteed")
+            if (ds := open_group(path, g)) is not None}
+    if "bounds" not in lazy:
         raise FileNotFoundError(f"{path}: the analysis has not finished (no bounds group); run `sts-reach run`")
-    from .config import RunConfig
-
-    if config is None or config.hash != attrs["config_hash"]:
-        config = RunConfig.from_dict(json.loads(attrs["config"]))
-    tol = {"rtol": config["trust"]["rtol"], "atol": config["trust"]["atol"]}
-    targets = tuple(g for g in ("bounds", "falsified") if g in stored)
-    checks = {}  # with an executor: the simulated groups' containment, on the workers while this process reads
     if executor is not None:
-        for g in ("validation", "corners"):  # the validation's first: the figures wait for it, the corners' the end
-            if g in stored:
-                checks[g] = executor.submit(group_containment, str(path), g, targets, tol["rtol"], tol["atol"])
-        # and Matplotlib's import (~0.4 s) while this thread reads the groups and waits for the checks
-        threading.Thread(target=importlib.import_module, args=(f"{__package__}.figures",), daemon=True).start()
-    lazy = {g: open_group(path, g) for g in stored - {"samples", "corners"}}  # of those two, their sizes only
+        from .tasks import warm_up_drawing
+
+        executor.warm_up(warm_up_drawing, DPI)
     groups = {g: lazy[g].load() for g in ("reference", "bounds", "falsified") if g in lazy}
-
-    def containment(group: str) -> dict:
-        if executor is not None:
-            return executor.result(checks[group])
-        return S.containment_of(open_group(path, group), {k: groups[k] for k in targets}, **tol)
-
     bounds = groups["bounds"]
     final_name = S.final_name(groups)
+    from .config import RunConfig
+
+    attrs = dict(zarr.open_group(path, mode="r").attrs)
+    if config is None or config.hash != attrs["config_hash"]:
+        config = RunConfig.from_dict(json.loads(attrs["config"]))
     description = config.description
+    tol = {"rtol": config["trust"]["rtol"], "atol": config["trust"]["atol"]}
+    targets = {k: groups[k] for k in ("bounds", "falsified") if k in groups}
     contained = contained_final = None
     harder: dict = {}
     validation_counts = None
-    if "validation" in stored:
-        c = containment("validation")
+    corners = None
+    if "corners" in lazy:  # the largest check (2^n_p corners), on a worker while this process goes on
+        from .tasks import group_containment
+
+        args = (str(path), "corners", targets, tol["rtol"], tol["atol"])
+        corners = executor.submit(group_containment, *args) if executor is not None else group_containment(*args)
+    if "validation" in lazy:
+        c = S.containment_of(lazy["validation"], targets, **tol)
         outside = c["bounds"].pop("outside_samples")
         if "falsified" in c:
             c["falsified"].pop("outside_samples")
@@ -498,8 +491,8 @@ def report_from_store(store_path: str | Path, out_dir: Path, max_figure_samples:
         validation_counts = (n, int((lazy["validation"]["status"] != 0).sum()))
 
     def harder_sections() -> dict:  # write_report calls it once the figures are drawing (the corners' task meanwhile)
-        if "corners" in stored:
-            c = containment("corners")
+        if corners is not None:
+            c = executor.result(corners) if executor is not None else corners
             harder["corners_in_bounds"] = {k: v for k, v in c["bounds"].items() if k != "outside_samples"}
             if "falsified" in c:
                 harder["corners_in_falsified"] = {k: v for k, v in c["falsified"].items() if k != "outside_samples"}
@@ -507,8 +500,8 @@ def report_from_store(store_path: str | Path, out_dir: Path, max_figure_samples:
                 if k in harder}
 
     record = json.loads(groups["falsified"].attrs["record"]) if "falsified" in groups else None
-    known = {name: int(zarr.open_group(path / g, mode="r").attrs["n_samples"])
-             for g, name in (("samples", "P_b"), ("validation", "P_s"), ("corners", "corners")) if g in stored}
+    known = {name: int(lazy[g].sizes["sample"]) for g, name in (("samples", "P_b"), ("validation", "P_s"),
+                                                                ("corners", "corners")) if g in lazy}
     holdout = json.loads(bounds.attrs["holdout"]) if "holdout" in bounds.attrs else None
     trust = S.trust_summary(record, known, holdout)
     if record is not None:

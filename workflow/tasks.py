@@ -55,10 +55,7 @@ def warm_up_run(config_json: str, packed: bytes | None = None, part: int = 0, pa
     compile_shared(load_config(config_json), part, parts)
 
 
-DPI = 110  # the report's figures (render_png's ``dpi``)
-
-
-def warm_up_drawing(dpi: int = DPI) -> None:
+def warm_up_drawing(dpi: int) -> None:
     """A worker's first cost of drawing (Matplotlib's import, fonts, the mathtext parser), paid while the
     client reads the store for the report."""
     import io
@@ -352,16 +349,14 @@ def trajectory_hull(store_path: str, config_json: str, threads: int | None = 1) 
     return {f"{sym}_{side}": b[:, sl] for sym, _, sl in systems(config) for side, b in (("lower", lower), ("upper", upper))}
 
 
-def group_containment(store_path: str, group: str, targets: tuple[str, ...], rtol: float, atol: float,
+def group_containment(store_path: str, group: str, bounds: dict, rtol: float, atol: float,
                       threads: int | None = None) -> dict:
-    """:func:`workflow.summary.containment_of` of a stored group in the stored bounds groups ``targets``
-    (the report's, as a task: it needs nothing from the client but the names)."""
+    """:func:`workflow.summary.containment_of` of a stored group (the report's, as a task)."""
     from storage.store import open_group
 
     from .summary import containment_of
 
-    return containment_of(open_group(store_path, group), {t: open_group(store_path, t).load() for t in targets},
-                          rtol=rtol, atol=atol)
+    return containment_of(open_group(store_path, group), bounds, rtol=rtol, atol=atol)
 
 
 def render_png(figure: bytes, dpi: int, threads: int | None = None) -> bytes:

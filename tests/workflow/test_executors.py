@@ -1,6 +1,5 @@
-"""The executors' warm-up: once on every worker of a cluster, not waited for; nothing in one process; a
-run's warm-ups once its integrations have ended. The local cluster's workers: forked from one process that
-imported the task module."""
+"""The executors' warm-up: once on every worker of a cluster, not waited for; nothing in one process. The
+local cluster's workers: forked from one process that imported the task module. Progress lines: whole."""
 
 import os
 import time
@@ -157,30 +156,23 @@ def test_the_workers_of_a_first_run_compile_each_kernel_once_between_them(tmp_pa
         assert counts[0] == 0 and counts[1] >= 1, (kernel, results)
 
 
-def _stamp(folder: str) -> None:
-    (Path(folder) / str(os.getpid())).write_text(repr(time.time()))
+def test_a_log_line_is_one_write_so_that_threads_do_not_split_it(monkeypatch):
+    """The refinement's searches and witness segments log from two threads at once; print() writes the
+    text and its newline apart, so their lines ran together ("falsification: 0/4 taskswitness segments: ...")."""
+    import io
+    import sys
 
+    from workflow.executors import log_line
 
-def test_a_runs_warm_ups_reach_every_worker_once_its_integrations_have_ended(tiny_config, tmp_path):
-    """run_analysis(warm_ups=...) (what `sts-reach run` does for the report's drawing): sent to each worker
-    after the last integration task ended, not before (the workers' time is the integrations' until then)."""
-    from distributed import Client, LocalCluster
+    class Recorder(io.StringIO):
+        writes: list = []
 
-    from workflow.config import RunConfig
-    from workflow.pipeline import run_analysis
+        def write(self, s):
+            self.writes.append(s)
+            return super().write(s)
 
-    marks = tmp_path / "marks"
-    marks.mkdir()
-    with LocalCluster(n_workers=2, threads_per_worker=1, processes=True, host="127.0.0.1",
-                      dashboard_address=None) as cluster, Client(cluster) as client:
-        executor = DaskExecutor(client, show_progress=False)
-        record = run_analysis(RunConfig.from_file(tiny_config), tmp_path / "s.zarr", executor, log=lambda _m: None,
-                              warm_ups=[(_stamp, (str(marks),))])
-        deadline = time.time() + 60
-        while len(list(marks.iterdir())) < 2 and time.time() < deadline:
-            time.sleep(0.1)
-        worker_pids = set(client.run(os.getpid).values())
-    stamps = {int(p.name): float(p.read_text()) for p in marks.iterdir()}
-    assert set(stamps) == worker_pids and len(stamps) == 2, (stamps, worker_pids)
-    ended = max(s["started"] + s["seconds"] for s in record.task_summaries)
-    assert len(record.task_summaries) == 2 and min(stamps.values()) > ended, (stamps, ended)
+    rec = Recorder()
+    monkeypatch.setattr(sys, "stderr", rec)
+    log_line("witness segments: 0/8 tasks")
+    log_line("falsification: 0/4 tasks")
+    assert rec.writes == ["witness segments: 0/8 tasks\n", "falsification: 0/4 tasks\n"]
