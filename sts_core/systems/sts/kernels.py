@@ -216,12 +216,26 @@ def _ppoly_value(c, i, s, col):
 @njit(cache=True)
 def _reference_rows(ts, x, c, out):
     """out[k, 0:10] = [x̂, û](ts[k]) and out[k, 34:58] = B2(ts[k]) (row-major) from the PPoly of
-    [x̂, û, A, B2] (c (6, m, 70), breakpoints x (m+1,), extrapolating)."""
+    [x̂, û, A, B2] (c (6, m, 70), breakpoints x (m+1,), extrapolating): each column as :func:`_ppoly_value`
+    sums it (the same bits), the columns side by side in the inner loop."""
+    order = c.shape[0] - 1
+    res = np.empty(34)
     for k in range(ts.shape[0]):
         i, s = _ppoly_segment(x, ts[k])
         for j in range(34):
-            col, dest = (j, j) if j < 10 else (36 + j, 24 + j)  # [x̂, û] → 0:10, B2 (columns 46:70) → 34:58
-            out[k, dest] = _ppoly_value(c, i, s, col)
+            res[j] = 0.0
+        z = 1.0
+        for kp in range(order + 1):
+            for j in range(10):  # [x̂, û]: columns 0:10
+                res[j] = res[j] + c[order - kp, i, j] * z
+            for j in range(10, 34):  # B2: columns 46:70
+                res[j] = res[j] + c[order - kp, i, 36 + j] * z
+            if kp < order:
+                z *= s
+        for j in range(10):
+            out[k, j] = res[j]
+        for j in range(10, 34):
+            out[k, 24 + j] = res[j]
 
 
 @njit(cache=True)
@@ -278,12 +292,14 @@ def lqr_schedule_rows(ts, x, c, dense_ts, t_old, h, F_reversed, y_old, R_inv, tf
         seg = _count_below(dense_ts, tau, False) - 1
         seg = min(max(seg, 0), m - 1)
         r = (tau - t_old[seg]) / h[seg]
+        for e in range(36):  # P's entries side by side, each summed in lqr._DenseTable's order
+            P[e] = 0.0
+        for q in range(F_reversed.shape[0]):
+            w = r if q % 2 == 0 else 1 - r
+            for e in range(36):
+                P[e] = (P[e] + F_reversed[q, seg, e]) * w
         for e in range(36):
-            y = 0.0
-            for q in range(F_reversed.shape[0]):
-                y += F_reversed[q, seg, e]
-                y *= r if q % 2 == 0 else 1 - r
-            P[e] = y + y_old[seg, e]
+            P[e] = P[e] + y_old[seg, e]
         for a in range(4):  # R⁻¹ B2ᵀ
             for b in range(6):
                 acc = 0.0
