@@ -37,11 +37,6 @@ def trig(Y, i):
             c12 * c3 - s12 * s3)
 
 
-# The batch loops of the right-hand sides, with the model's terms inlined into them, may fuse a product and a sum into
-# one FMA (LLVM's "contract", no other fast-math liberty: no reassociation, no finite-math assumption): a 50-sample
-# sensitivity integration took 11 % less time. The bits then depend on whether the CPU has FMA (README).
-CONTRACT = {"contract"}  # a set: numba takes a bool, a dict or a set
-
 # Offsets in the flat tuples of _generated: mass_and_forcing returns M (3×3), A_τ (3×4), b (3); residual_jacobians
 # returns ∂r/∂x (3×6), ∂r/∂p (3×12); each row-major.
 _A, _B = 9, 21
@@ -79,7 +74,7 @@ def _accelerations(Y, P, i, x_hat, u_hat, K, tr):
     return u, mab, Minv, acc
 
 
-@njit(cache=True, fastmath=CONTRACT)
+@njit(cache=True)
 def _rhs_block(lo, hi, X, P, x_hat, u_hat, K, out):
     """out[i] = f_cl(t, X[i], P[i]) for lo <= i < hi; x_hat, u_hat, K at the stage time."""
     for i in range(lo, hi):
@@ -88,7 +83,7 @@ def _rhs_block(lo, hi, X, P, x_hat, u_hat, K, out):
         out[i, 3], out[i, 4], out[i, 5] = acc[0], acc[1], acc[2]
 
 
-@njit(cache=True, fastmath=CONTRACT)
+@njit(cache=True)
 def _sensitivity_block(lo, hi, Y, P, x_hat, u_hat, K, out):
     """out[i] = [f_cl; vec(Ṡ)] for Y[i] = [x; vec(S)] (S row-major 6×12), lo <= i < hi (`eq:sensitivity system`)."""
     jx = np.empty((3, 6))
