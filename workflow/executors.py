@@ -22,14 +22,13 @@ class SerialExecutor:
         args, out = list(args), []
         tty = sys.stderr.isatty()
         if label and args and not tty:
-            print(f"{label}: 0/{len(args)} tasks", file=sys.stderr, flush=True)
+            log_line(f"{label}: 0/{len(args)} tasks")
         for k, a in enumerate(args):
             out.append(fn(*a, threads=self.threads))
             if label and tty:
                 print(f"\r{label}: {k + 1}/{len(args)}", end="", file=sys.stderr)
             elif label and 10 * (k + 1) // len(args) > 10 * k // len(args):  # one line per tenth
-                print(f"{label}: {k + 1}/{len(args)} tasks ({10 * (10 * (k + 1) // len(args))} %)", file=sys.stderr,
-                      flush=True)
+                log_line(f"{label}: {k + 1}/{len(args)} tasks ({10 * (10 * (k + 1) // len(args))} %)")
         if label and tty and args:
             print(file=sys.stderr)
         return out

@@ -165,7 +165,9 @@ def test_a_log_line_is_one_write_so_that_threads_do_not_split_it(monkeypatch):
     from workflow.executors import log_line
 
     class Recorder(io.StringIO):
-        writes: list = []
+        def __init__(self):
+            super().__init__()
+            self.writes = []
 
         def write(self, s):
             self.writes.append(s)

@@ -202,40 +202,28 @@ def _ppoly_segment(x, t):
 
 
 @njit(cache=True)
-def _ppoly_value(c, i, s, col):
-    """Column ``col`` of a PPoly's piece i at the offset s, in scipy's evaluate_poly1 order (the same bits)."""
+def _ppoly_columns(c, i, s, lo, hi, out, at):
+    """out[at:at + hi − lo] = columns lo..hi−1 of a PPoly's piece i at the offset s, each in scipy's
+    evaluate_poly1 order (the same bits), the columns side by side in the inner loop."""
     order = c.shape[0] - 1
-    res, z = 0.0, 1.0
+    for j in range(hi - lo):
+        out[at + j] = 0.0
+    z = 1.0
     for kp in range(order + 1):
-        res = res + c[order - kp, i, col] * z
+        for j in range(hi - lo):
+            out[at + j] = out[at + j] + c[order - kp, i, lo + j] * z
         if kp < order:
             z *= s
-    return res
 
 
 @njit(cache=True)
 def _reference_rows(ts, x, c, out):
     """out[k, 0:10] = [x̂, û](ts[k]) and out[k, 34:58] = B2(ts[k]) (row-major) from the PPoly of
-    [x̂, û, A, B2] (c (6, m, 70), breakpoints x (m+1,), extrapolating): each column as :func:`_ppoly_value`
-    sums it (the same bits), the columns side by side in the inner loop."""
-    order = c.shape[0] - 1
-    res = np.empty(34)
+    [x̂, û, A, B2] (c (6, m, 70), breakpoints x (m+1,), extrapolating)."""
     for k in range(ts.shape[0]):
         i, s = _ppoly_segment(x, ts[k])
-        for j in range(34):
-            res[j] = 0.0
-        z = 1.0
-        for kp in range(order + 1):
-            for j in range(10):  # [x̂, û]: columns 0:10
-                res[j] = res[j] + c[order - kp, i, j] * z
-            for j in range(10, 34):  # B2: columns 46:70
-                res[j] = res[j] + c[order - kp, i, 36 + j] * z
-            if kp < order:
-                z *= s
-        for j in range(10):
-            out[k, j] = res[j]
-        for j in range(10, 34):
-            out[k, 24 + j] = res[j]
+        _ppoly_columns(c, i, s, 0, 10, out[k], 0)  # [x̂, û]
+        _ppoly_columns(c, i, s, 46, 70, out[k], 34)  # B2
 
 
 @njit(cache=True)
@@ -255,8 +243,7 @@ def riccati_rhs(tau, y, tf, x, c, Q, R_inv):
     P = y (36,) row-major, A and B2 from the PPoly of [x̂, û, A, B2] (scipy's evaluation order)."""
     i, s = _ppoly_segment(x, tf - tau)
     AB = np.empty(60)  # A (6×6) then B2 (6×4), row-major: columns 10:70 of the table
-    for j in range(60):
-        AB[j] = _ppoly_value(c, i, s, 10 + j)
+    _ppoly_columns(c, i, s, 10, 70, AB, 0)
     P = y.reshape(6, 6)
     A = AB[:36].reshape(6, 6)
     PB, PBR = np.empty((6, 4)), np.empty((6, 4))
