@@ -17,6 +17,7 @@ import numpy as np
 from numba import carray, cfunc, njit, prange
 
 from . import _generated
+from ...fma import fma
 from ...sensitivity import PARALLEL_MIN_BATCH, SCHEDULE, STAGE_RHS
 
 # Inlined into the batch loops (numba IR), reading elements and passing tuples, so that the model's terms stay in
@@ -85,7 +86,8 @@ def _rhs_block(lo, hi, X, P, x_hat, u_hat, K, out):
 
 @njit(cache=True)
 def _sensitivity_block(lo, hi, Y, P, x_hat, u_hat, K, out):
-    """out[i] = [f_cl; vec(Ṡ)] for Y[i] = [x; vec(S)] (S row-major 6×12), lo <= i < hi (`eq:sensitivity system`)."""
+    """out[i] = [f_cl; vec(Ṡ)] for Y[i] = [x; vec(S)] (S row-major 6×12), lo <= i < hi (`eq:sensitivity system`);
+    the products of Ṡ summed in fused multiply-adds (:func:`sts_core.fma.fma`)."""
     jx = np.empty((3, 6))
     for i in range(lo, hi):
         tr = trig(Y, i)
@@ -100,17 +102,17 @@ def _sensitivity_block(lo, hi, Y, P, x_hat, u_hat, K, out):
             g2 = jac[12 + c] - (mab[_A + 8] * K[0, c] + mab[_A + 9] * K[1, c] + mab[_A + 10] * K[2, c]
                                 + mab[_A + 11] * K[3, c])
             for r in range(3):
-                jx[r, c] = minv[3 * r] * g0 + minv[3 * r + 1] * g1 + minv[3 * r + 2] * g2
+                jx[r, c] = fma(minv[3 * r + 2], g2, fma(minv[3 * r + 1], g1, minv[3 * r] * g0))
         for r in range(3):
             out[i, r] = Y[i, 3 + r]
             out[i, 3 + r] = acc[r]
         for r in range(3):
             for c in range(12):
                 out[i, 6 + 12 * r + c] = Y[i, 6 + 12 * (3 + r) + c]  # d/dt S[θ rows] = S[θ̇ rows]
-                acc_s = (minv[3 * r] * jac[_DRDP + c] + minv[3 * r + 1] * jac[_DRDP + 12 + c]
-                         + minv[3 * r + 2] * jac[_DRDP + 24 + c])
+                acc_s = fma(minv[3 * r + 2], jac[_DRDP + 24 + c],
+                            fma(minv[3 * r + 1], jac[_DRDP + 12 + c], minv[3 * r] * jac[_DRDP + c]))
                 for k in range(6):
-                    acc_s += jx[r, k] * Y[i, 6 + 12 * k + c]
+                    acc_s = fma(jx[r, k], Y[i, 6 + 12 * k + c], acc_s)
                 out[i, 42 + 12 * r + c] = acc_s
 
 
