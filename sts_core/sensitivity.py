@@ -49,68 +49,86 @@ class Status(IntEnum):
 
 
 @njit(cache=True)
-def _stage_state_one(i, Y, K, coeffs, n_stages, h, out):
-    """out[i] = Y[i] + h Σ_{j<n_stages} coeffs[j] K[j, i] (no temporaries); K is (stages, n, width)."""
-    for c in range(Y.shape[1]):
-        out[i, c] = 0.0
+def _stage_state_rows(lo, hi, Y, K, coeffs, n_stages, h, out):
+    """out[r] = Y[r] + h Σ_{j<n_stages} coeffs[j] K[j, r] for lo <= r < hi, each entry summed in the order of j;
+    K is (stages, n, width). The rows lo..hi of C-contiguous arrays are one flat run per stage, a loop that
+    vectorises (per row, the loop over a short row did not)."""
+    o = out[lo:hi].reshape(-1)
+    for q in range(o.shape[0]):
+        o[q] = 0.0
     for j in range(n_stages):
         w = h * coeffs[j]
         if w != 0.0:
-            for c in range(Y.shape[1]):
-                out[i, c] += w * K[j, i, c]
-    for c in range(Y.shape[1]):
-        out[i, c] += Y[i, c]
+            k = K[j, lo:hi].reshape(-1)
+            for q in range(o.shape[0]):
+                o[q] += w * k[q]
+    y = Y[lo:hi].reshape(-1)
+    for q in range(o.shape[0]):
+        o[q] += y[q]
 
 
 @njit(cache=True)
-def _error_norm_one(i, Y, Y_new, K, e5, e3, use_e3, h, rtol, atol, n_c, out):
-    """Error norm of sample i (RMS over its first n_c components, scaled by atol + rtol max(|Y|, |Y_new|));
-    DOP853's combined 5th/3rd-order estimate when use_e3; inf where non-finite."""
-    s5 = 0.0
-    s3 = 0.0
-    for c in range(n_c):
-        err5 = 0.0
-        err3 = 0.0
-        for j in range(K.shape[0]):
-            err5 += e5[j] * K[j, i, c]
-            if use_e3:
-                err3 += e3[j] * K[j, i, c]
-        scale = atol + rtol * max(abs(Y[i, c]), abs(Y_new[i, c]))
-        s5 += (err5 / scale) ** 2
-        s3 += (err3 / scale) ** 2
-    if use_e3:
-        denom = s5 + 0.01 * s3
-        norm = abs(h) * s5 / np.sqrt(denom * n_c) if denom > 0 else 0.0
-    else:
-        norm = abs(h) * np.sqrt(s5 / n_c)
-    out[i] = norm if np.isfinite(norm) else np.inf
+def _error_norm_rows(lo, hi, Y, Y_new, K, e5, e3, use_e3, h, rtol, atol, n_c, out):
+    """Error norm of samples lo..hi-1 (RMS over their first n_c components, scaled by atol + rtol max(|Y|,
+    |Y_new|)); DOP853's combined 5th/3rd-order estimate when use_e3; inf where non-finite. The estimates
+    err5, err3 summed stage by stage over the rows (each entry in the order of the stages)."""
+    m = hi - lo
+    err5 = np.zeros((m, n_c))
+    err3 = np.zeros((m, n_c))
+    for j in range(K.shape[0]):
+        for r in range(m):
+            for c in range(n_c):
+                err5[r, c] += e5[j] * K[j, lo + r, c]
+        if use_e3:
+            for r in range(m):
+                for c in range(n_c):
+                    err3[r, c] += e3[j] * K[j, lo + r, c]
+    for r in range(m):
+        i = lo + r
+        s5 = 0.0
+        s3 = 0.0
+        for c in range(n_c):
+            scale = atol + rtol * max(abs(Y[i, c]), abs(Y_new[i, c]))
+            s5 += (err5[r, c] / scale) ** 2
+            s3 += (err3[r, c] / scale) ** 2
+        if use_e3:
+            denom = s5 + 0.01 * s3
+            norm = abs(h) * s5 / np.sqrt(denom * n_c) if denom > 0 else 0.0
+        else:
+            norm = abs(h) * np.sqrt(s5 / n_c)
+        out[i] = norm if np.isfinite(norm) else np.inf
 
 
-# Batch loops as separate functions, threaded and serial (see sts_core.systems.sts.kernels for why). Below this
-# batch size the serial ones run: numba's OpenMP workers spin-wait on a loaded machine.
+# Batch loops as separate functions, threaded and serial (see sts_core.systems.sts.kernels for why), the
+# threaded ones over blocks of STAGE_BLOCK rows. Below this batch size the serial ones run: numba's OpenMP
+# workers spin-wait on a loaded machine.
 PARALLEL_MIN_BATCH = 64
+STAGE_BLOCK = 16  # samples per block of the threaded loops
+
+
 @njit(parallel=True, cache=True)
 def _stage_state_parallel(Y, K, coeffs, n_stages, h, out):
-    for i in prange(Y.shape[0]):
-        _stage_state_one(i, Y, K, coeffs, n_stages, h, out)
+    n = Y.shape[0]
+    for j in prange((n + STAGE_BLOCK - 1) // STAGE_BLOCK):
+        _stage_state_rows(j * STAGE_BLOCK, min(n, (j + 1) * STAGE_BLOCK), Y, K, coeffs, n_stages, h, out)
 
 
 @njit(cache=True)
 def _stage_state_serial(Y, K, coeffs, n_stages, h, out):
-    for i in range(Y.shape[0]):
-        _stage_state_one(i, Y, K, coeffs, n_stages, h, out)
+    _stage_state_rows(0, Y.shape[0], Y, K, coeffs, n_stages, h, out)
 
 
 @njit(parallel=True, cache=True)
 def _error_norms_parallel(Y, Y_new, K, e5, e3, use_e3, h, rtol, atol, n_c, out):
-    for i in prange(Y.shape[0]):
-        _error_norm_one(i, Y, Y_new, K, e5, e3, use_e3, h, rtol, atol, n_c, out)
+    n = Y.shape[0]
+    for j in prange((n + STAGE_BLOCK - 1) // STAGE_BLOCK):
+        _error_norm_rows(j * STAGE_BLOCK, min(n, (j + 1) * STAGE_BLOCK), Y, Y_new, K, e5, e3, use_e3, h, rtol, atol,
+                         n_c, out)
 
 
 @njit(cache=True)
 def _error_norms_serial(Y, Y_new, K, e5, e3, use_e3, h, rtol, atol, n_c, out):
-    for i in range(Y.shape[0]):
-        _error_norm_one(i, Y, Y_new, K, e5, e3, use_e3, h, rtol, atol, n_c, out)
+    _error_norm_rows(0, Y.shape[0], Y, Y_new, K, e5, e3, use_e3, h, rtol, atol, n_c, out)
 
 
 # A system may give its batch right-hand sides as C callbacks, ``system.compiled_stages = (rhs,
@@ -122,7 +140,6 @@ def _error_norms_serial(Y, Y_new, K, e5, e3, use_e3, h, rtol, atol, n_c, out):
 # ``system.schedule`` stacked.
 STAGE_RHS = types.void(types.int64, types.CPointer(types.float64), types.CPointer(types.float64),
                        types.CPointer(types.float64), types.CPointer(types.float64))
-STAGE_BLOCK = 16  # samples per block of the threaded compiled step
 
 
 @njit(cache=True)
@@ -135,14 +152,11 @@ def _attempt_block(lo, hi, rhs, Y, K, P, table, a, b, n_s, h, e5, e3, use_e3, rt
     if first:
         rhs(m, Y[lo:hi].ctypes, P[lo:hi].ctypes, table[0].ctypes, K[0, lo:hi].ctypes)
     for i in range(1, n_s):
-        for r in range(lo, hi):
-            _stage_state_one(r, Y, K, a[i], i, h, Yi)
+        _stage_state_rows(lo, hi, Y, K, a[i], i, h, Yi)
         rhs(m, Yi[lo:hi].ctypes, P[lo:hi].ctypes, table[i].ctypes, K[i, lo:hi].ctypes)
-    for r in range(lo, hi):
-        _stage_state_one(r, Y, K, b, n_s, h, Y_new)
+    _stage_state_rows(lo, hi, Y, K, b, n_s, h, Y_new)
     rhs(m, Y_new[lo:hi].ctypes, P[lo:hi].ctypes, table[n_s].ctypes, K[n_s, lo:hi].ctypes)
-    for r in range(lo, hi):
-        _error_norm_one(r, Y, Y_new, K, e5, e3, use_e3, h, rtol, atol, n_c, err)
+    _error_norm_rows(lo, hi, Y, Y_new, K, e5, e3, use_e3, h, rtol, atol, n_c, err)
 
 
 @njit(parallel=True, cache=True)
