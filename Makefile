@@ -3,10 +3,10 @@ PYTHON ?= python3
 VENV ?= .venv
 BIN := $(VENV)/bin
 
-$(BIN)/sts-reach: pyproject.toml
+$(BIN)/sts-reach: pyproject.toml setup.py
 	$(PYTHON) -m venv $(VENV)
-	$(BIN)/python -m pip install --quiet --upgrade pip
-	$(BIN)/python -m pip install --quiet -e '.[test]'
+	$(BIN)/python -m pip install --quiet --upgrade pip 'setuptools>=77'
+	$(BIN)/python -m pip install --quiet --no-build-isolation -e '.[test]'  # editable: no kernels to build (setup.py)
 	$(BIN)/sts-reach compile > /dev/null  # numba's cache, so that no process of the first run compiles
 	touch $@
 

@@ -27,6 +27,27 @@ def small_config(tmp_path: Path) -> Path:
 
 # The smallest run that still has every group and a report: one chunk of 4 samples, 4 validation
 # samples, no corners, no falsification; the paper's time grid (0:0.01:3.5).
+# a worker's first task in a new process (the one-thread compiled integration with and without sensitivities,
+# then the checks' passes): how many of its kernels numba loaded from its cache and how many it compiled
+CACHE_PROBE = """
+import json, numba
+from sts_core.sensitivity import _integrate_compiled
+from workflow.config import RunConfig
+from workflow.tasks import limit_threads, simulate
+config = RunConfig.from_file(None)
+limit_threads(1)
+d = config.description
+for sens in (False, True):
+    simulate(config, d.box.nominal[None], sensitivities=sens)
+from sts_core.validation import _accumulate, _scan, containment, witnesses
+V = config.description.values(simulate(config, d.box.nominal[None], sensitivities=False).x, d.box.nominal[None])
+witnesses(V, V[0] - 1, V[0] + 1)
+containment(V, V[0] - 1, V[0] + 1)
+stats = [k.stats for k in (_integrate_compiled, _scan, _accumulate)]
+print(json.dumps({"hits": sum(sum(s.cache_hits.values()) for s in stats),
+                  "misses": sum(sum(s.cache_misses.values()) for s in stats)}))
+"""
+
 TINY = """
 [sampling]
 samples = 4

@@ -14,7 +14,7 @@ from pathlib import Path
 
 import pytest
 
-from .conftest import sts_reach
+from .conftest import CACHE_PROBE, sts_reach
 
 # 12 chunks of samples and 4 of validation: one "integrations" phase of 16 tasks
 PROGRESS = """
@@ -240,25 +240,7 @@ def test_compile_fills_numbas_cache_so_that_a_run_process_compiles_nothing(tmp_p
     assert set(out["seconds"]) == {"configuration", "step loop", "checks", "schedule", "simulation callback",
                                    "sensitivity callback", "in-process batch"}
     assert any(cache.rglob("*.nbi"))
-    probe = """
-import json, numba
-from sts_core.sensitivity import _integrate_compiled
-from workflow.config import RunConfig
-from workflow.tasks import limit_threads, simulate
-config = RunConfig.from_file(None)
-limit_threads(1)
-d = config.description
-for sens in (False, True):
-    simulate(config, d.box.nominal[None], sensitivities=sens)
-from sts_core.validation import _accumulate, _scan, containment, witnesses
-V = config.description.values(simulate(config, d.box.nominal[None], sensitivities=False).x, d.box.nominal[None])
-witnesses(V, V[0] - 1, V[0] + 1)
-containment(V, V[0] - 1, V[0] + 1)
-stats = [k.stats for k in (_integrate_compiled, _scan, _accumulate)]
-print(json.dumps({"hits": sum(sum(s.cache_hits.values()) for s in stats),
-                  "misses": sum(sum(s.cache_misses.values()) for s in stats)}))
-"""
-    proc = subprocess.run([sys.executable, "-c", probe], env={**os.environ, **env}, capture_output=True,
+    proc = subprocess.run([sys.executable, "-c", CACHE_PROBE], env={**os.environ, **env}, capture_output=True,
                           text=True, check=True, cwd=tmp_path)
     assert json.loads(proc.stdout.strip().splitlines()[-1]) == {"hits": 3, "misses": 0}
 

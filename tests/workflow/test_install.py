@@ -11,7 +11,7 @@ from pathlib import Path
 
 import xarray as xr
 
-from .conftest import TINY
+from .conftest import CACHE_PROBE, TINY
 
 REPO = Path(__file__).resolve().parents[2]
 PACKAGES = ("sts_core", "storage", "workflow")
@@ -59,6 +59,9 @@ def test_the_wheel_installs_and_runs_outside_the_checkout(tmp_path):
             "sts_core/systems/sts/data/authors_reachdata.npz", "sts_core/systems/models/pendulum.py",
             "sts_core/systems/models/pendulum.toml"} <= in_tree
     assert not in_tree - in_wheel, f"not in the wheel: {sorted(in_tree - in_wheel)}"
+    # and the paper's numba kernels compiled (setup.py), in numba's cache beside their sources
+    assert any(n.startswith("sts_core/__pycache__/sensitivity._integrate_compiled-") and n.endswith(".nbi")
+               for n in in_wheel)
 
     _run([sys.executable, "-m", "venv", venv], cwd=tmp_path)  # no system site packages
     env = _clean_env(venv)
@@ -75,6 +78,10 @@ def test_the_wheel_installs_and_runs_outside_the_checkout(tmp_path):
         assert path.resolve().is_relative_to(venv.resolve()) and not path.resolve().is_relative_to(REPO), path
 
     assert "run" in _run([cli, "--help"], cwd=user, env=env).stdout
+    # the first process after the install loads every kernel of a worker's task from the wheel: none compiles
+    own_cache = {k: v for k, v in env.items() if k != "NUMBA_CACHE_DIR"}
+    probe = _run([python, "-c", CACHE_PROBE], cwd=user, env=own_cache)
+    assert json.loads(probe.stdout.strip().splitlines()[-1]) == {"hits": 3, "misses": 0}
 
     (user / "small.toml").write_text(CONFIG)
     proc = _run(["sts-reach", "run", "--config", "small.toml", "--store", "store.zarr", "--serial", "--out", "report"],

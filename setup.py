@@ -1,0 +1,32 @@
+"""The one build step beyond pyproject.toml: a wheel carries the numba kernels of the paper's
+configuration compiled, in numba's own cache beside their sources (``__pycache__/*.nbi``, ``*.nbc``),
+so that the first ``sts-reach run`` after ``pip install`` compiles nothing on the machine that built
+the wheel (numba keys each entry by the source's hash, its own version and the CPU; elsewhere the
+first run compiles, as without). An editable install skips it (``make install`` runs
+``sts-reach compile``); ``STS_REACH_NO_KERNELS=1`` builds a wheel without."""
+
+import os
+import subprocess
+import sys
+
+from setuptools import setup
+from setuptools.command.build_py import build_py
+
+
+class BuildWithKernels(build_py):
+    def run(self) -> None:
+        super().run()
+        if getattr(self, "editable_mode", False) or os.environ.get("STS_REACH_NO_KERNELS"):
+            return
+        lib = os.path.abspath(self.build_lib)
+        env = {k: v for k, v in os.environ.items() if k not in ("NUMBA_CACHE_DIR", "PYTHONPATH")}
+        env.update(PYTHONPATH=lib, PYTHONDONTWRITEBYTECODE="1")  # numba's cache only, no .pyc
+        proc = subprocess.run([sys.executable, "-m", "workflow.cli", "compile"], cwd=lib, env=env,
+                              capture_output=True, text=True)
+        if proc.returncode:
+            last = (proc.stderr.strip().splitlines() or ["(no output)"])[-1]
+            print(f"sts-reach: the wheel carries no compiled kernels: `sts-reach compile` failed: {last}",
+                  file=sys.stderr)
+
+
+setup(cmdclass={"build_py": BuildWithKernels})
