@@ -20,7 +20,7 @@ import time
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from wall_clock import machine_check  # noqa: E402
+from wall_clock import machine_check, run_record, split_args  # noqa: E402
 
 PACKAGES = ("sts_core", "storage", "workflow")
 
@@ -42,13 +42,7 @@ def _fresh_install(venv: Path, wheel: Path) -> None:
 
 
 def main(argv: list[str]) -> None:
-    run_args = argv[argv.index("--") + 1:] if "--" in argv else []
-    argv = argv[: argv.index("--")] if "--" in argv else argv
-    repeats = 2
-    if "--repeats" in argv:
-        k = argv.index("--repeats")
-        repeats = int(argv[k + 1])
-        del argv[k:k + 2]
+    argv, run_args, repeats = split_args(argv)
     out, wheels = Path(argv[0]), dict(a.split("=", 1) for a in argv[1:])
     results: dict = {name: {"wheel": Path(w).name, "runs": []} for name, w in wheels.items()}
     with tempfile.TemporaryDirectory() as tmp:
@@ -69,11 +63,7 @@ def main(argv: list[str]) -> None:
                     proc = subprocess.run(["sts-reach", "run", *run_args], cwd=work, env=_env(venvs[name]),
                                           capture_output=True, text=True)
                     wall = time.perf_counter() - start
-                record = {"wall_s": round(wall, 2), "machine_check_s": check, "exit_status": proc.returncode}
-                try:
-                    record["phases_s"] = json.loads(proc.stdout)["timings_s"]
-                except (ValueError, KeyError):
-                    record["stderr_tail"] = proc.stderr[-1500:]
+                record = run_record(proc, wall, check)
                 results[name]["runs"].append(record)
                 print(name, record["wall_s"], check, proc.returncode, flush=True)
     out.write_text(json.dumps({"command": ["sts-reach", "run", *run_args], "results": results}, indent=2) + "\n")

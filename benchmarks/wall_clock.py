@@ -42,6 +42,11 @@ def _run(checkout: Path, args: list[str], cache: str) -> dict:
         proc = subprocess.run([sys.executable, "-m", "workflow.cli", "run", "--store", f"{tmp}/s.zarr",
                                "--out", f"{tmp}/report", *args], env=env, capture_output=True, text=True, cwd=tmp)
         wall = time.perf_counter() - start
+    return run_record(proc, wall, check)
+
+
+def run_record(proc: subprocess.CompletedProcess, wall: float, check: float) -> dict:
+    """One run as recorded: wall clock, machine check, exit status, and the run's phases (or its stderr's end)."""
     record = {"wall_s": round(wall, 2), "machine_check_s": check, "exit_status": proc.returncode}
     try:
         record["phases_s"] = json.loads(proc.stdout)["timings_s"]
@@ -50,14 +55,20 @@ def _run(checkout: Path, args: list[str], cache: str) -> dict:
     return record
 
 
-def main(argv: list[str]) -> None:
+def split_args(argv: list[str]) -> tuple[list[str], list[str], int]:
+    """(this script's arguments, the run's arguments after ``--``, ``--repeats``; 2 by default)."""
     run_args = argv[argv.index("--") + 1:] if "--" in argv else []
-    argv = argv[: argv.index("--")] if "--" in argv else argv
+    argv = argv[: argv.index("--")] if "--" in argv else list(argv)
     repeats = 2
     if "--repeats" in argv:
         k = argv.index("--repeats")
         repeats = int(argv[k + 1])
         del argv[k:k + 2]
+    return argv, run_args, repeats
+
+
+def main(argv: list[str]) -> None:
+    argv, run_args, repeats = split_args(argv)
     empty = "--empty-cache" in argv
     if empty:
         argv.remove("--empty-cache")
