@@ -95,8 +95,15 @@ class Equations:
 
 
 def _piecewise(m: sp.Matrix) -> sp.Matrix:
-    """Heaviside, Max and Min (from derivatives of Max, Min, Abs) as Piecewise, which every printer writes."""
-    return m.applyfunc(lambda e: e.rewrite(sp.Piecewise) if e.has(sp.Heaviside, sp.Max, sp.Min) else e)
+    """Heaviside, Max and Min (from derivatives of Max, Min, Abs) as Piecewise, which every printer writes;
+    DiracDelta (from the derivative of sign) as 0, its value wherever it is defined: the derivative almost
+    everywhere, as that of a ``where`` is its branch's."""
+    def printable(e: sp.Expr) -> sp.Expr:
+        if e.has(sp.DiracDelta):
+            e = e.replace(sp.DiracDelta, lambda *_: sp.S.Zero)
+        return e.rewrite(sp.Piecewise) if e.has(sp.Heaviside, sp.Max, sp.Min) else e
+
+    return m.applyfunc(printable)
 
 
 def _call(fn: Callable, where: str, *args) -> Mapping:

@@ -7,6 +7,7 @@ import textwrap
 
 import numpy as np
 import pytest
+import sympy as sp
 
 from sts_core import integrate
 from sts_core import modelling as M
@@ -116,6 +117,25 @@ def test_compiled_kernels_integrate_what_the_numpy_path_integrates(tmp_path):
     b = integrate(compiled, P, t, sensitivities=True)
     assert a.n_steps == b.n_steps
     np.testing.assert_allclose(b.x, a.x, rtol=0, atol=1e-13)
+    np.testing.assert_allclose(b.S_x, a.S_x, rtol=0, atol=1e-13)
+
+
+def test_a_sign_in_the_dynamics_is_differentiated_almost_everywhere(tmp_path):
+    """A push of 0.2 N against the side of x = 0.5, −0.2 sign(x − 0.5): the Jacobians carry its derivative
+    where it has one (0, not sympy's DiracDelta, which no printer writes), and the compiled kernels integrate
+    what the NumPy path does (x stays below 0.5: no chattering across the jump)."""
+    source = MSD.replace("(u.F - p.c * x.v) / p.m}", "(u.F - p.c * x.v - 0.2 * m.sign(x.x - 0.5)) / p.m}")
+    eq = M.trace(M.declarations(_namespace(source), "msd"))
+    assert not any(e.has(sp.DiracDelta) for m in eq.derived.values() for e in m)
+    system = M.SymbolicSystem(eq)
+    rng = np.random.default_rng(5)
+    x, p, t = rng.normal(size=(6, 2)), rng.uniform([0.9, 0.4], [1.1, 0.6], (6, 2)), 0.3
+    _, jx, _ = system.rhs_and_jacobians((np.float64(t),), x, p)
+    np.testing.assert_allclose(jx[:, 1], np.stack([-10 / p[:, 0], (-4 - p[:, 1]) / p[:, 0]], axis=1), rtol=1e-14)
+    P = rng.uniform([0.9, 0.4], [1.1, 0.6], (8, 2))
+    a = integrate(system, P, eq.declarations.t_eval, sensitivities=True)
+    b = integrate(M.SymbolicSystem(eq, _kernels(eq, tmp_path)), P, eq.declarations.t_eval, sensitivities=True)
+    assert np.all(a.status == 0) and a.n_steps == b.n_steps
     np.testing.assert_allclose(b.S_x, a.S_x, rtol=0, atol=1e-13)
 
 
