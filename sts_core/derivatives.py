@@ -11,12 +11,14 @@ from .description import ProblemDescription
 
 
 def _central(fn, z: np.ndarray, h: np.ndarray) -> np.ndarray:
-    """d fn / d z by central differences: fn(z) (..., m) for z (..., d) → (..., m, d)."""
+    """d fn / d z by central differences of steps h (z's shape): fn(z) (..., *out) for z (..., d) → (..., *out, d),
+    the leading axes of z those of fn's values."""
     cols = []
     for j in range(z.shape[-1]):
         dz = np.zeros_like(z)
         dz[..., j] = h[..., j]
-        cols.append((fn(z + dz) - fn(z - dz)) / (2 * h[..., j:j + 1]))
+        diff = fn(z + dz) - fn(z - dz)
+        cols.append(diff / (2 * h[..., j].reshape(h.shape[:-1] + (1,) * (diff.ndim - h.ndim + 1))))
     return np.stack(cols, axis=-1)
 
 
@@ -67,8 +69,7 @@ def check_derivatives(d: ProblemDescription, n_points: int = 3, seed: int = 0, r
                                     ("input_sensitivity", d.input_map, d.input_sensitivity, names["u"])):
         zero = np.zeros(Xt.shape + (n_p,))
         dp = np.asarray(sens(Xt, zero, P))  # S^x = 0: ∂·/∂p, (k, T, m, n_p)
-        fd_p = np.stack([(value(Xt, P + _step(hp, j)) - value(Xt, P - _step(hp, j))) / (2 * hp[:, j, None, None])
-                         for j in range(n_p)], axis=-1)
+        fd_p = _central(lambda z: value(Xt, z), P, hp)
 
         def where(idx):
             return f"at t = {t[idx[1]]:g}, p = {P[idx[0]].tolist()}"
@@ -79,13 +80,6 @@ def check_derivatives(d: ProblemDescription, n_points: int = 3, seed: int = 0, r
             S = zero.copy()
             S[..., j, 0] = 1.0
             dx[..., j] = np.asarray(sens(Xt, S, P))[..., 0] - dp[..., 0]
-        fd_x = np.stack([(value(Xt + _step(hxt, j), P) - value(Xt - _step(hxt, j), P)) / (2 * hxt[..., j, None])
-                         for j in range(n_x)], axis=-1)
+        fd_x = _central(lambda z: value(z, P), Xt, hxt)
         _compare(f"{what} (its ∂/∂x)", dx, fd_x, rows, names["x"], where, rtol)
 
-
-def _step(h: np.ndarray, j: int) -> np.ndarray:
-    """h's column j alone: the perturbation of the j-th component."""
-    out = np.zeros_like(h)
-    out[..., j] = h[..., j]
-    return out

@@ -192,6 +192,37 @@ def test_a_hand_written_jacobian_with_a_wrong_entry_is_refused_naming_it():
         RunConfig.from_dict({"problem": {"system": "pendulum-wrong"}})
 
 
+
+@pytest.mark.parametrize("which, scale, message", [
+    ("output_sensitivity", ("p", 1), r"output_sensitivity \(its ∂/∂p\): the entry dxb/dL is"),
+    ("input_sensitivity", ("x", 1), r"input_sensitivity \(its ∂/∂x\): the entry dtau/domega is"),
+])
+def test_a_static_maps_wrong_sensitivity_is_refused_naming_the_entry(which, scale, message):
+    """S^y = ∂ζ/∂x S^x + ∂ζ/∂p with ∂xb/∂L doubled, and S^u with its ∂τ/∂ω part doubled: each refused by the
+    central differences of the map itself, the entry named."""
+    import dataclasses
+
+    from ..sts_core import pendulum_reference as reference
+
+    def build(cfg):
+        d = reference.problem()
+        right = getattr(d, which)
+
+        def wrong(x, S_x, p):
+            out = np.array(right(x, S_x, p))
+            if scale[0] == "p":  # the ∂/∂p part of entry (0, j): S^x = 0 leaves it alone
+                out[..., 0, scale[1]] += np.array(right(x, np.zeros_like(S_x), p))[..., 0, scale[1]]
+            else:  # the ∂/∂x_1 part of input 0: read through column 0 of S^x
+                out[..., 0, 0] += (np.array(right(x, S_x, p)) - np.array(right(x, np.zeros_like(S_x), p)))[..., 0, 0] \
+                    * (S_x[..., 1, 0] != 0)
+            return out
+
+        return dataclasses.replace(d, **{which: wrong})
+
+    register_plugin(Plugin(f"pendulum-wrong-{which}", lambda: {}, build))
+    with pytest.raises(ConfigError, match=message):
+        RunConfig.from_dict({"problem": {"system": f"pendulum-wrong-{which}"}})
+
 SIGNAL_MODEL = textwrap.dedent('''
     import numpy as np
 
