@@ -3,22 +3,35 @@ configuration compiled, in numba's own cache beside their sources (``__pycache__
 so that the first ``sts-reach run`` after ``pip install`` compiles nothing on the machine that built
 the wheel (numba keys each entry by the source's hash, its own version and the CPU; elsewhere the
 first run compiles, as without). An editable install skips it (``make install`` runs
-``sts-reach compile``); ``STS_REACH_NO_KERNELS=1`` builds a wheel without."""
+``sts-reach compile``); ``STS_REACH_NO_KERNELS=1`` builds a wheel without. The build needs the run's
+dependencies (``[build-system] requires``, kept equal to ``[project] dependencies`` by a test)."""
 
 import os
 import subprocess
 import sys
+from pathlib import Path
 
 from setuptools import setup
 from setuptools.command.build_py import build_py
 
 
+def _without_kernels() -> bool:
+    """STS_REACH_NO_KERNELS: 1 builds without the kernels, 0 or unset with them; anything else is refused."""
+    value = os.environ.get("STS_REACH_NO_KERNELS", "")
+    if value not in ("", "0", "1"):
+        raise SystemExit(f"STS_REACH_NO_KERNELS: expected 1 (a wheel without compiled kernels) or 0, got {value!r}")
+    return value == "1"
+
+
 class BuildWithKernels(build_py):
     def run(self) -> None:
+        without = _without_kernels()  # a bad value refused before anything is built
         super().run()
-        if getattr(self, "editable_mode", False) or os.environ.get("STS_REACH_NO_KERNELS"):
+        if getattr(self, "editable_mode", False) or without:
             return
         lib = os.path.abspath(self.build_lib)
+        for stale in Path(lib).rglob("*.nb[ic]"):  # a previous build's kernels: this build compiles its own
+            stale.unlink()
         env = {k: v for k, v in os.environ.items() if k not in ("NUMBA_CACHE_DIR", "PYTHONPATH")}
         env.update(PYTHONPATH=lib, PYTHONDONTWRITEBYTECODE="1")  # numba's cache only, no .pyc
         proc = subprocess.run([sys.executable, "-m", "workflow.cli", "compile"], cwd=lib, env=env,

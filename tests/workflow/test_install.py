@@ -106,3 +106,26 @@ def test_the_wheel_installs_and_runs_outside_the_checkout(tmp_path):
                  "msd.zarr", "--serial", "--out", "msd-report"], cwd=user, env=env)
     assert json.loads(proc.stdout)["computed_chunks"] == {"samples": 1, "validation": 1, "corners": 1}
     assert json.loads((user / "msd-report" / "summary.json").read_text())["system"] == "msd"
+
+
+def test_the_build_requires_the_runs_own_dependencies():
+    """The wheel's build compiles the kernels (setup.py), so it needs every package the run imports, at the pins
+    the run is installed with: [build-system] requires is setuptools plus [project] dependencies, entry by entry."""
+    import tomllib
+
+    meta = tomllib.loads((REPO / "pyproject.toml").read_text())
+    requires, dependencies = meta["build-system"]["requires"], meta["project"]["dependencies"]
+    assert [r for r in requires if not r.startswith("setuptools")] == dependencies
+
+
+def test_a_bad_no_kernels_value_refuses_the_build_in_one_line(tmp_path):
+    """STS_REACH_NO_KERNELS=yes: the wheel's build stops before anything is built, the variable and its value
+    named (1 and 0 are what it takes)."""
+    src = tmp_path / "src"
+    shutil.copytree(REPO, src, ignore=SKIP)
+    env = {**os.environ, "STS_REACH_NO_KERNELS": "yes"}
+    proc = subprocess.run([sys.executable, "-m", "pip", "wheel", "--no-deps", "--no-build-isolation", "-w",
+                           str(tmp_path / "wheels"), str(src)], cwd=tmp_path, env=env, capture_output=True, text=True,
+                          timeout=600)
+    assert proc.returncode != 0 and not list((tmp_path / "wheels").glob("*.whl"))
+    assert "STS_REACH_NO_KERNELS: expected 1 (a wheel without compiled kernels) or 0, got 'yes'" in proc.stdout + proc.stderr

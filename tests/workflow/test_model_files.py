@@ -193,31 +193,36 @@ def test_a_hand_written_jacobian_with_a_wrong_entry_is_refused_naming_it():
 
 
 
-@pytest.mark.parametrize("which, scale, message", [
-    ("output_sensitivity", ("p", 1), r"output_sensitivity \(its ∂/∂p\): the entry dxb/dL is"),
-    ("input_sensitivity", ("x", 1), r"input_sensitivity \(its ∂/∂x\): the entry dtau/domega is"),
+def _doubled_dxb_dL(right):  # ∂xb/∂L of S^y doubled: read through S^x = 0 by the ∂/∂p check
+    def wrong(x, S_x, p):
+        out = np.array(right(x, S_x, p))
+        out[..., 0, 1] *= 2.0
+        return out
+    return wrong
+
+
+def _doubled_omega_row(right):  # S^u = ∂K/∂x S^x + ∂K/∂p with the ∂τ/∂ω part doubled
+    def wrong(x, S_x, p):
+        S = np.array(S_x, dtype=float)
+        S[..., 1, :] *= 2.0
+        return right(x, S, p)
+    return wrong
+
+
+@pytest.mark.parametrize("which, make_wrong, message", [
+    ("output_sensitivity", _doubled_dxb_dL, r"output_sensitivity \(its ∂/∂p\): the entry dxb/dL is"),
+    ("input_sensitivity", _doubled_omega_row, r"input_sensitivity \(its ∂/∂x\): the entry dtau/domega is"),
 ])
-def test_a_static_maps_wrong_sensitivity_is_refused_naming_the_entry(which, scale, message):
-    """S^y = ∂ζ/∂x S^x + ∂ζ/∂p with ∂xb/∂L doubled, and S^u with its ∂τ/∂ω part doubled: each refused by the
-    central differences of the map itself, the entry named."""
+def test_a_static_maps_wrong_sensitivity_is_refused_naming_the_entry(which, make_wrong, message):
+    """S^y with ∂xb/∂L doubled, and S^u with its ∂τ/∂ω part doubled: each refused by the central differences
+    of the map itself, the entry named."""
     import dataclasses
 
     from ..sts_core import pendulum_reference as reference
 
     def build(cfg):
         d = reference.problem()
-        right = getattr(d, which)
-
-        def wrong(x, S_x, p):
-            out = np.array(right(x, S_x, p))
-            if scale[0] == "p":  # the ∂/∂p part of entry (0, j): S^x = 0 leaves it alone
-                out[..., 0, scale[1]] += np.array(right(x, np.zeros_like(S_x), p))[..., 0, scale[1]]
-            else:  # the ∂/∂x_1 part of input 0: read through column 0 of S^x
-                out[..., 0, 0] += (np.array(right(x, S_x, p)) - np.array(right(x, np.zeros_like(S_x), p)))[..., 0, 0] \
-                    * (S_x[..., 1, 0] != 0)
-            return out
-
-        return dataclasses.replace(d, **{which: wrong})
+        return dataclasses.replace(d, **{which: make_wrong(getattr(d, which))})
 
     register_plugin(Plugin(f"pendulum-wrong-{which}", lambda: {}, build))
     with pytest.raises(ConfigError, match=message):

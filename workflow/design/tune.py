@@ -30,6 +30,7 @@ import math
 import time
 import tomllib
 from dataclasses import dataclass, field
+from functools import lru_cache
 from importlib import resources
 from pathlib import Path
 from typing import Any, Callable
@@ -60,7 +61,12 @@ class SearchError(PoolError):
 
 def _paper_input_weights() -> np.ndarray:
     """W_u of the paper's allocation (the STS system's default), which ``input_weights`` factors scale."""
-    return np.asarray(plugin_for("sts").defaults()["lqr"]["input_weights"], dtype=float)
+    return np.array(_paper_input_weights_read())
+
+
+@lru_cache(maxsize=1)
+def _paper_input_weights_read() -> tuple[float, ...]:  # the defaults' file read once, not once a design (0.7 ms)
+    return tuple(float(w) for w in plugin_for("sts").defaults()["lqr"]["input_weights"])
 
 
 @dataclass(frozen=True)
