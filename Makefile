@@ -13,8 +13,8 @@ $(BIN)/sts-reach: pyproject.toml setup.py
 .PHONY: install run test
 install: $(BIN)/sts-reach
 
-run: install
-	$(BIN)/sts-reach run
+run: install  # exit statuses 4, 6 and 7 are the analysis' answers (sts-reach --help), not failures
+	$(BIN)/sts-reach run || [ $$? -ge 4 ]
 
 test: install
 	$(BIN)/python -m pytest -q

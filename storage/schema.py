@@ -16,10 +16,10 @@ from sts_core.sensitivity import Status
 
 SCHEMA_VERSION = 6  # 2: chunk file sizes; 3: P_s i.i.d. uniform, refinement; 4: any system, completion subgroup;
                     # 5: the sampled bounds of each chunk of P_b, written with it; 6: each chunk's moments, the
-                    # sensitivity group
+                    # sensitivity group (and, added beside the others, the requirements group)
 
 GROUPS = ("reference", "samples", "validation", "corners", "bounds", "convergence", "falsified", "sensitivity",
-          "guaranteed")
+          "requirements", "guaranteed")
 
 SAMPLE_GROUPS = ("samples", "validation", "corners")
 COMPLETION = "completion"  # subgroup of each sample group holding its completion record
@@ -131,6 +131,9 @@ class Schema:
         }
         v["sensitivity"] = {k: spec for sym, dim in SYMBOLS for k, spec in
                             _sensitivity(sym, dim, units[dim], per_p[dim]).items()}
+        v["requirements"] = _requirements(units)
+        coords["requirement"] = (None, "requirement (its name): a bound on a signal, always, at a time or eventually")
+        coords["t"] = ("s", "output time T_s of the stored trajectories")
         per_metric = "per metric: the units of its components (rad, m, N, ...)"
         for name, what in (("comparison", "final over-approximation r^{sym} (Proposition 1, refined) of each design"),
                            ("hull", "hull of the sampled trajectories (P_b and P_s, Monte Carlo) of each design")):
@@ -161,6 +164,15 @@ class Schema:
                            "score from the over-approximation of the first n_samples of P_b (before refinement)"),
             "rank_correlation_at_n": (("n_samples",), "1",
                                       "Spearman rho of score_at_n with the score from all of P_b (before refinement)"),
+            "requirement_verdict": (("controller", "requirement"), "",
+                                    "the design's verdict on the requirement: holds, violated, undecided ('' where it "
+                                    "was not answered)"),
+            "requirement_margin_lower": (("controller", "requirement"), "per requirement: the unit of its limits",
+                                         "least robustness of any trajectory inside the design's final bounds"),
+            "requirement_margin_upper": (("controller", "requirement"), "per requirement: the unit of its limits",
+                                         "least robustness among the design's simulated trajectories (< 0: violated)"),
+            "counterexample_p": (("controller", "requirement", "param"), units["param"],
+                                 "parameters of the design's counterexample to the requirement (NaN where none)"),
         }
         coords["controller"] = (None, "design of the pool (compare)")
         coords["metric"] = (None, "ranking metric (compare)")
@@ -177,6 +189,44 @@ class Schema:
     def sizes(self) -> dict[str, int]:
         """The length of every dimension but ``sample``, ``chunk`` and those of a comparison."""
         return {**self.description.sizes, **{dim: len(v) for dim, v in self.coord_values.items()}}
+
+
+def _requirements(units: dict[str, str]) -> dict[str, Spec]:
+    """The ``requirements`` group (sts_core.requirements): a verdict per requirement, its margins, where it is
+    decided, its counterexample (when violated) and the simulated trajectory nearest to violating it."""
+    own = "per requirement: the unit of its limits (see unit)"
+    out: dict[str, Spec] = {
+        "verdict": (("requirement",), "", "holds (the final bounds satisfy it), violated (a simulated trajectory "
+                                          "does not) or undecided"),
+        "reason": (("requirement",), "", "why the verdict, in words"),
+        "text": (("requirement",), "", "the requirement in one line, in its own unit"),
+        "signal": (("requirement",), "", "the state, output or input it bounds"),
+        "unit": (("requirement",), "", "the unit of its limits and margins"),
+        "margin_lower": (("requirement",), own, "least robustness of any trajectory inside the final bounds (STL "
+                                                "robustness: positive satisfies); >= 0: holds"),
+        "margin_upper": (("requirement",), own, "least robustness among the simulated trajectories; < 0: violated "
+                                                "(the counterexample's excess)"),
+        "time": (("requirement",), "s", "time at which the verdict is decided: the counterexample's worst time "
+                                        "(violated), where the bounds come nearest the limit (otherwise)"),
+        "k_validation": (("requirement",), "1", "validation trajectories (P_s) violating it (a failed integration "
+                                                "counts as violating)"),
+        "epsilon": (("requirement",), "1", "holdout bound: P(a new trajectory violates it) <= epsilon at confidence "
+                                           "1 - beta (Bin^-1(k, M, beta))"),
+        "simulations": (("requirement",), "1", "simulations of its counterexample search (0: none was needed)"),
+        "counterexample_p": (("requirement", "param"), units["param"],
+                             "parameters of the counterexample (NaN where the requirement is not violated)"),
+        "counterexample_value": (("requirement",), own,
+                                 "the signal of the counterexample at time, as the requirement reads it"),
+        "nearest_p": (("requirement", "param"), units["param"],
+                      "parameters of the simulated trajectory of least robustness (the counterexample when violated)"),
+        "nearest_source": (("requirement",), "", "where that trajectory comes from: samples (P_b), validation (P_s), "
+                                                 "corners, vertices (Proposition 1), evidence (the refinement), search"),
+    }
+    for sym, dim in SYMBOLS:
+        out[f"counterexample_{sym}"] = (("requirement", "t", dim), units[dim],
+                                        f"{dim} trajectory of the counterexample (NaN where there is none)")
+        out[f"nearest_{sym}"] = (("requirement", "t", dim), units[dim], f"{dim} trajectory of least robustness")
+    return out
 
 
 def _chunk_moments(sym: str, dim: str, units: str, per_p: str) -> dict[str, Spec]:

@@ -107,6 +107,8 @@ def _coords(schema: Schema, dims: Iterable[str], time: np.ndarray) -> dict[str, 
     for dim in dims:
         if dim == "time":
             out["time"] = xr.DataArray(time, dims="time", attrs={"units": "s", "long_name": "time"})
+        elif dim == "t":
+            out["t"] = xr.DataArray(time, dims="t", attrs={"units": "s", "long_name": schema.coords["t"][1]})
         elif dim in schema.coord_values:
             values = schema.coord_values[dim]
             units = schema.coords[dim][0]

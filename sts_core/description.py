@@ -64,7 +64,8 @@ class ProblemDescription:
     """A reachability problem: see the module docstring. ``reference`` holds the lines drawn as the
     nominal (x_hat (T, n_x), y_hat (T, n_y), u_hat (T, n_u)); ``extra_reference`` further arrays of
     the reference group, name → (dims, values, units, long_name); ``claims`` a callable giving the
-    plug-in's headline claims from the final bounds (see :mod:`sts_core.systems.sts.claims`)."""
+    plug-in's headline claims from the final bounds (see :mod:`sts_core.systems.sts.claims`);
+    ``requirements`` the system's own requirements, as specifications (:mod:`sts_core.requirements`)."""
 
     name: str
     title: str
@@ -82,6 +83,7 @@ class ProblemDescription:
     reference: Mapping[str, np.ndarray]
     extra_reference: Mapping[str, tuple[tuple[str, ...], np.ndarray, str, str]] = field(default_factory=dict)
     claims: Callable[..., list] | None = None
+    requirements: tuple[Mapping[str, Any], ...] = ()
     rtol: float = 1e-8
     atol: float = 1e-10
 

@@ -106,7 +106,8 @@ class Refinement:
     over-approximation lower/upper (T, n_out) (``oa`` is its Proposition 1; they differ only by the
     hull with the held-out bounds, :attr:`holdout_fed`), the rounds, ``remaining`` (what still leaves the final bounds; empty when
     converged), ``holdout`` (what the holdout check found) with ``holdout_lower/upper``, the bounds it judged,
-    the evidence points P_evidence (k, n_p) with the round that added each, and the wall time."""
+    the evidence points P_evidence (k, n_p) with the round that added each and their values V_evidence
+    (k, T, n_out), NaN rows where the integration failed, and the wall time."""
 
     S_lower: np.ndarray
     S_upper: np.ndarray
@@ -122,6 +123,7 @@ class Refinement:
     P_evidence: np.ndarray
     evidence_round: np.ndarray
     time: float
+    V_evidence: np.ndarray | None = None
 
     @property
     def holdout_fed(self) -> bool:
@@ -299,6 +301,7 @@ def refine(S_lower: np.ndarray, S_upper: np.ndarray, box_lower: np.ndarray, box_
         if len(holdout):
             remaining = remaining + (holdout,)
     P_evidence = np.concatenate(ev_P) if ev_P else np.empty((0, n_p))
+    V_evidence = np.concatenate(ev_V) if ev_V else np.empty((0, *L.shape[:2]))
     return Refinement(L, U, lower, upper, oa, tuple(rounds), converged, remaining, holdout, holdout_lower,
                       holdout_upper, P_evidence, np.concatenate(ev_round) if ev_round else np.empty(0, dtype=int),
-                      time.perf_counter() - t_start)
+                      time.perf_counter() - t_start, V_evidence)

@@ -13,6 +13,8 @@ from pathlib import Path
 DEFAULT_STORE = "sts-reach.zarr"
 EXIT_NOT_CONFIRMED = 4
 EXIT_NO_DESIGN = 5
+EXIT_VIOLATED = 6
+EXIT_UNDECIDED = 7
 SCHEDULER_TIMEOUT_S = 10  # from the command's start to "cannot reach the Dask scheduler"
 _STARTED = time.monotonic()
 EXIT_STATUS = """exit status:
@@ -21,9 +23,14 @@ EXIT_STATUS = """exit status:
   2  bad input: configuration, option, path, or a scheduler that does not answer (the message names it)
   3  the store cannot be used (another configuration, schema version, a live run holds it, or its root
      metadata is damaged)
-  4  run: the refinement budget ran out with known trajectories outside the bounds (not confirmed)
+  4  run: the refinement budget ran out with known trajectories outside the bounds (not confirmed), and no
+     requirement is violated
   5  compare: no design of the pool could be analysed; tune: no searched design could be confirmed (each
-     one's reason is in the output)"""
+     one's reason is in the output)
+  6  run: a requirement is violated (its counterexample is in the store's requirements group and the report)
+  7  run: a requirement is undecided (the bounds cross its limit, no trajectory found does), none is violated
+     and the bounds are confirmed
+  4, 6 and 7 are answers of a finished analysis, not failures of the command"""
 
 
 class Refused(Exception):
@@ -155,8 +162,7 @@ def cmd_run(args) -> int:
                                                      "sampling.validation_samples": args.validation_samples,
                                                      "problem.model": _model_path(args)})
     except ConfigError as exc:
-        print(f"sts-reach: configuration error: {exc}", file=sys.stderr)
-        return 2
+        return _mistakes("sts-reach: configuration error", exc)
     _check_outputs(args)
 
     def work(executor, quiet):
@@ -177,11 +183,24 @@ def cmd_run(args) -> int:
     rc = _on_cluster(args, work)
     if rc:
         return rc
-    from .reporting import refinement_verdict
+    return verdict_status(args.store)
 
-    confirmed, line = refinement_verdict(args.store)
+
+def verdict_status(store) -> int:
+    """The run's verdicts on stderr, a line each, and its exit status: 6 a requirement violated, else 4 the bounds
+    not confirmed, else 7 a requirement undecided, else 0."""
+    from .summary import refinement_verdict, requirements_verdict
+
+    confirmed, line = refinement_verdict(store)
     print(f"sts-reach: {line}", file=sys.stderr)
-    return EXIT_NOT_CONFIRMED if confirmed is False else 0
+    counts, line = requirements_verdict(store)
+    if line:
+        print(f"sts-reach: {line}", file=sys.stderr)
+    if counts.get("violated"):
+        return EXIT_VIOLATED
+    if confirmed is False:
+        return EXIT_NOT_CONFIRMED
+    return EXIT_UNDECIDED if counts.get("undecided") else 0
 
 
 def _check_outputs(args) -> None:
@@ -276,8 +295,7 @@ def cmd_compile(args) -> int:
     try:
         config = RunConfig.from_file(args.config, **{"problem.model": _model_path(args)})  # builds the system
     except ConfigError as exc:
-        print(f"sts-reach: configuration error: {exc}", file=sys.stderr)
-        return 2
+        return _mistakes("sts-reach: configuration error", exc)
     import numba
 
     seconds = {"configuration": round(time.perf_counter() - start, 3), **compile_kernels(config)}
@@ -301,16 +319,20 @@ def cmd_bench(args) -> int:
                            accuracy_samples=args.accuracy_samples, store_dir=args.store_dir,
                            user_run=not args.no_user_run)
     except ConfigError as exc:
-        print(f"sts-reach bench: configuration error: {exc}", file=sys.stderr)
-        return 2
+        return _mistakes("sts-reach bench: configuration error", exc)
     print(json.dumps(result, indent=2))
     return 0
 
 
+def _mistakes(prefix: str, exc: Exception) -> int:
+    """A bad input's mistakes, one line each behind ``prefix``, before any work: exit 2."""
+    print("\n".join(f"{prefix}: {line}" for line in str(exc).splitlines()), file=sys.stderr)
+    return 2
+
+
 def _refused(command: str, kind: str, exc: Exception) -> int:
     """A bad input file's mistakes, one line each, before any work: exit 2."""
-    print("\n".join(f"sts-reach {command}: {kind} error: {line}" for line in str(exc).splitlines()), file=sys.stderr)
-    return 2
+    return _mistakes(f"sts-reach {command}: {kind} error", exc)
 
 
 def cmd_compare(args) -> int:

@@ -34,7 +34,9 @@ from storage.schema import Schema
 
 DEFAULTS_FILE = "data/defaults.toml"
 MAX_CORNER_PARAMS = 16  # 65,536 corner simulations
-GENERIC_SECTIONS = ("problem", "integration", "sampling", "falsification", "trust", "sensitivity")
+GENERIC_SECTIONS = ("problem", "integration", "sampling", "falsification", "trust", "sensitivity", "requirement")
+QUESTIONS = (("requirement",), ("problem", "system_requirements"))  # asked of the results, not a part of them:
+                                                                  # outside the store's identity
 MODEL_SYSTEM = "model"  # the system of a configuration that gives a model file
 
 
@@ -202,6 +204,7 @@ class RunConfig:
         config = cls(cfg)
         if description is not None:
             config.__dict__["description"] = description  # built once, by the validation (cached_property's slot)
+            config.__dict__["requirements"] = _requirements(cfg, description)  # every mistake before any work
         return config
 
     @classmethod
@@ -214,10 +217,22 @@ class RunConfig:
         return json.dumps(self.data, sort_keys=True, separators=(",", ":"))
 
     @property
+    def identity(self) -> dict:
+        """The configuration without its questions (the requirements): what the store's data depend on,
+        kept in its root attributes."""
+        out = copy.deepcopy(self.data)
+        for path in QUESTIONS:
+            table = out
+            for key in path[:-1]:
+                table = table[key]
+            table.pop(path[-1], None)
+        return out
+
+    @property
     def hash(self) -> str:
-        """The store's identity: the canonical JSON's sha256, a model file counted by its equations (the
-        hash of :mod:`sts_core.modelling`), not by its text or its path."""
-        data = self.data
+        """The store's identity: the sha256 of the canonical JSON of :attr:`identity`, a model file counted by
+        its equations (the hash of :mod:`sts_core.modelling`), not by its text or its path."""
+        data = self.identity
         if "model" in data["problem"]:
             data = {**data, "problem": {**data["problem"], "model": {"equations": data["problem"]["model"]["equations"]}}}
         return hashlib.sha256(json.dumps(data, sort_keys=True, separators=(",", ":")).encode()).hexdigest()[:16]
@@ -233,6 +248,20 @@ class RunConfig:
     def description(self) -> ProblemDescription:
         """The problem description every phase above the engine derives from."""
         return plugin_for(self.system).build(self.data)
+
+    @cached_property
+    def requirements(self) -> tuple["Requirement", ...]:  # noqa: F821
+        """The requirements answered for this run: the system's own with the configuration's added
+        (:func:`sts_core.requirements.merge_specs`), each checked against the description."""
+        return _requirements(self.data, self.description)
+
+    @property
+    def requirements_key(self) -> str:
+        """A hash of the requirements as resolved: the ``requirements`` group answers these."""
+        from sts_core.requirements import Requirement  # noqa: F401
+
+        text = json.dumps([r.to_dict() for r in self.requirements], sort_keys=True, default=str)
+        return hashlib.sha256(text.encode()).hexdigest()[:16]
 
     @cached_property
     def problem(self) -> "STSProblem":  # noqa: F821
@@ -252,7 +281,25 @@ class RunConfig:
         return Schema(self.description)
 
 
+def _requirements(cfg: dict, description: ProblemDescription) -> tuple:
+    """The run's requirements checked against ``description``: ConfigError with every mistake, a line each."""
+    from sts_core.requirements import RequirementError, merge_specs, parse_requirements
+
+    shipped = description.requirements if cfg["problem"]["system_requirements"] else ()
+    try:
+        return parse_requirements(merge_specs(shipped, cfg["requirement"]), description)
+    except RequirementError as exc:
+        raise ConfigError(str(exc)) from None
+
+
 def _validate(cfg: dict, describe: bool = True) -> tuple[dict, ProblemDescription | None]:
+    _bool(cfg, "problem", "system_requirements")
+    reqs = cfg["requirement"]
+    if isinstance(reqs, dict):
+        raise ConfigError("requirement: write each requirement as a [[requirement]] table (an array of tables), "
+                          "not [requirement]")
+    if not isinstance(reqs, list) or not all(isinstance(r, dict) for r in reqs):
+        raise ConfigError(f"requirement: expected [[requirement]] tables, got {reqs!r}")
     s = cfg["sampling"]
     _number(cfg, "sampling", "samples", integer=True, minimum=2)
     _number(cfg, "sampling", "validation_samples", integer=True, minimum=0)

@@ -16,6 +16,7 @@ bounds after falsification (group ``falsified``) when present.
 
 from __future__ import annotations
 
+import json
 import math
 from typing import Any, Mapping, Sequence
 
@@ -32,7 +33,7 @@ from .summary import drawn_subset, report_data
 
 __all__ = ["time_series_figure", "com_boxes_figure", "falsification_figure", "dzeta_effect_figure",
            "convergence_figure", "comparison_bounds_figure", "tradeoff_figure", "sensitivity_figure",
-           "active_subspace_figure", "panels", "BOX_TIMES"]
+           "active_subspace_figure", "requirements_figure", "panels", "BOX_TIMES"]
 
 GREEN = "#2ca02c"          # bounds (paper: green)
 GREEN_FILL = "#98df8a"
@@ -628,4 +629,88 @@ def active_subspace_figure(sensitivity: Any, parameters: Components, *, ax: Sequ
     ax2.legend(fontsize=8)
     if own:
         fig.suptitle("Active subspace of the scaled sensitivities S~ = diag(1/sigma) S diag(b - a)", fontsize=11)
+    return fig
+
+
+# ----------------------------------------------------------------------------------------------
+# Requirements: the signal, its limits, its bounds and its counterexample
+
+
+def requirements_figure(requirements: Any, data: Any, components: Mapping[str, Components],
+                        names: Sequence[str] | None = None, *, ax: Axes | Sequence[Axes] | None = None,
+                        fig: Figure | None = None) -> Figure:
+    """One panel per requirement (``names``, default: those violated or undecided) of the ``requirements``
+    group: its signal in its own unit (the deviation from the reference when relative) over time, the final
+    bounds (green), its limits over its window (red, dashed), the counterexample (black) or the simulated
+    trajectory nearest to violating it (grey), the reference (red) and where the verdict is decided (×)."""
+    req = requirements if not hasattr(requirements, "children") else requirements["requirements"].to_dataset()
+    d = report_data(data)
+    specs = {r["name"]: r for r in json.loads(req.attrs["requirements"])}
+    all_names = [str(n) for n in req["requirement"].values]
+    if names is None:
+        names = [n for n in all_names if str(req["verdict"].sel(requirement=n).values) != "holds"]
+    axes = _given_axes(ax, len(names), f"{len(names)} requirement(s)")
+    if axes is None:
+        ncols = min(2, max(len(names), 1))
+        nrows = max(1, (len(names) + ncols - 1) // ncols)
+        fig = fig or _figure(11 if ncols == 2 else 8.5, 3.4 * nrows + 1.9, top=0.75, bottom=1.25, hspace=0.45)
+        grid = fig.subplots(nrows, ncols, squeeze=False).ravel()
+        for a in grid[len(names):]:
+            a.set_visible(False)
+        axes = list(grid[:len(names)])
+    fig = axes[0].figure if axes else fig
+    t = d.t
+    dims = dict(SYMBOLS)
+    for a, name in zip(axes, names):
+        one, spec = req.sel(requirement=name), specs[name]
+        sym = spec["symbol"]
+        k = list(components[sym].names).index(spec["signal"].split(".")[-1])
+        scale = spec["scale"]
+        ref = d.nominal[sym][:, k] if d.nominal[sym] is not None else np.zeros_like(t)
+        shift = ref if spec["relative"] else 0.0
+        lo = d.f_lower[sym] if d.f_lower[sym] is not None else d.lower[sym]
+        up = d.f_upper[sym] if d.f_upper[sym] is not None else d.upper[sym]
+        a.fill_between(t, scale * (lo[:, k] - shift), scale * (up[:, k] - shift), color=GREEN_FILL, alpha=0.45, lw=0)
+        a.plot(t, scale * (lo[:, k] - shift), color=GREEN, lw=1.0)
+        a.plot(t, scale * (up[:, k] - shift), color=GREEN, lw=1.0)
+        if not spec["relative"]:
+            a.plot(t, scale * ref, color=RED, lw=1.2)
+        verdict = str(one["verdict"].values)
+        which = "counterexample" if verdict == "violated" else "nearest"
+        traj = one[f"{which}_{sym}"].transpose("t", dims[sym]).values[:, k]
+        if np.all(np.isfinite(traj)):
+            a.plot(t, scale * (traj - shift), color="k" if verdict == "violated" else "0.45",
+                   ls="-" if verdict == "violated" else "--", lw=1.3)
+        t1, t2 = spec["window"]
+        pad = 0.02 * (t[-1] - t[0])
+        for limit in ("lower", "upper"):
+            if spec[limit] is not None:
+                a.axhline(spec[limit] * scale, color=RED, ls=":", lw=0.8, zorder=5)  # outside its window: faint
+                a.hlines(spec[limit] * scale, t1 - (pad if t2 == t1 else 0), t2 + (pad if t2 == t1 else 0), color=RED,
+                         ls="--", lw=2.0, zorder=6)
+        if spec["operator"] != "always" or (t1, t2) != (t[0], t[-1]):
+            a.axvspan(t1 - (pad / 2 if t2 == t1 else 0), t2 + (pad / 2 if t2 == t1 else 0), color="0.8", alpha=0.5,
+                      lw=0, zorder=0)
+        tc = float(one["time"])
+        if np.all(np.isfinite(traj)):
+            kc = int(np.argmin(np.abs(t - tc)))
+            a.plot(t[kc], scale * (traj[kc] - shift[kc] if spec["relative"] else traj[kc]), "x", color="k", ms=8,
+                   mew=2, zorder=8)
+        margin = float(one["margin_upper"] if verdict == "violated" else one["margin_lower"])
+        a.set_title(f"{name}: {verdict.upper()} (margin {margin:+.3g} {spec['unit']})", fontsize=10, y=TITLE_Y)
+        label = components[sym].label(k)
+        a.set_ylabel(f"{label}{' − reference' if spec['relative'] else ''} [{spec['unit']}]")
+        a.set_xlabel("time t [s]")
+        a.grid(True, alpha=0.3)
+        a.set_xlim(t[0], t[-1] + (pad if t2 >= t[-1] else 0))
+    if axes and ax is None:
+        handles = [Patch(facecolor=GREEN_FILL, edgecolor=GREEN, label="final bounds"),
+                   Line2D([], [], color=RED, ls="--", lw=2.0, label="limit (its window shaded)"),
+                   Line2D([], [], color="k", lw=1.3, label="counterexample (violated)"),
+                   Line2D([], [], color="0.45", ls="--", lw=1.3, label="nearest simulated trajectory (undecided)"),
+                   Line2D([], [], color=RED, lw=1.2, label="reference"),
+                   Line2D([], [], color="k", marker="x", ls="none", mew=2, label="where it is decided")]
+        fig.legend(handles=handles, loc="lower center", ncols=3 if len(axes) > 1 else 2, fontsize=9, frameon=False,
+                   bbox_to_anchor=(0.5, 0.0))
+        fig.suptitle("Requirements that are not shown to hold", fontsize=12)
     return fig

@@ -35,7 +35,7 @@ from .tasks import (check_chunk, falsification_start, packed_config, run_chunk, 
                     simulate_vertices, warm_up_run)
 
 VERTEX_CHUNK = 256
-DERIVED_GROUPS = ("bounds", "convergence", "falsified", "sensitivity", "guaranteed")  # from the sample groups
+DERIVED_GROUPS = ("bounds", "convergence", "falsified", "sensitivity", "requirements", "guaranteed")  # from the samples
 BOUNDS_WINDOW = 64  # sample chunks of stored bounds read at a time
 
 
@@ -70,7 +70,7 @@ def systems(config: RunConfig) -> tuple[tuple[str, str, slice], ...]:
 
 
 def open_store(config: RunConfig, store_path: str | Path) -> Store:
-    return Store.open_or_create(store_path, config.data, config.hash, package_version())
+    return Store.open_or_create(store_path, config.identity, config.hash, package_version())
 
 
 def prepare_store(config: RunConfig, store: Store) -> Iterator[str]:
@@ -110,7 +110,8 @@ def sample_groups(config: RunConfig) -> list[str]:
 def derived_groups_wanted(config: RunConfig) -> list[str]:
     """The groups after the integrations that the configuration asks for, in the order they are written."""
     on = {"convergence": config["trust"]["convergence"], "falsified": config["falsification"]["enabled"],
-          "sensitivity": config["sensitivity"]["enabled"], "guaranteed": config["trust"]["guaranteed"]}
+          "sensitivity": config["sensitivity"]["enabled"], "requirements": bool(getattr(config, "requirements", ())),
+          "guaranteed": config["trust"]["guaranteed"]}
     return ["bounds", *[g for g in DERIVED_GROUPS[1:] if on[g]]]
 
 
@@ -272,6 +273,7 @@ def vertex_evaluator(config: RunConfig, store: Store, executor, record: RunRecor
     otherwise the vertices are simulated as tasks, in an order fixed by the vertex set alone."""
     use_corners = store.has_group("corners") and not store.missing_chunks("corners")
     cache: dict[int, np.ndarray] = {}  # corner row → its stored values (the same bytes whenever read)
+    simulated: dict[bytes, np.ndarray] = {}  # a vertex simulated (no corners group) → its values
 
     def evaluate(vertices: np.ndarray) -> np.ndarray:
         start = time.perf_counter()
@@ -283,10 +285,14 @@ def vertex_evaluator(config: RunConfig, store: Store, executor, record: RunRecor
                 got[store.read_rows("corners", "status", new) != 0] = np.nan
                 cache.update(zip(new.tolist(), got))
             values = np.stack([cache[r] for r in rows.tolist()])
-        else:
-            pieces = [(config.to_json(), vertices[k:k + VERTEX_CHUNK]) for k in range(0, len(vertices), VERTEX_CHUNK)]
-            x = np.concatenate(executor.map(simulate_vertices, pieces, label="vertex simulations"))
-            values = config.description.values(x, vertices)
+        else:  # simulated once each, in an order fixed by the new vertices alone
+            new = [v for v in np.unique(vertices, axis=0) if v.tobytes() not in simulated]
+            if new:
+                new = np.array(new)
+                pieces = [(config.to_json(), new[k:k + VERTEX_CHUNK]) for k in range(0, len(new), VERTEX_CHUNK)]
+                x = np.concatenate(executor.map(simulate_vertices, pieces, label="vertex simulations"))
+                simulated.update(zip((v.tobytes() for v in new), config.description.values(x, new)))
+            values = np.stack([simulated[v.tobytes()] for v in vertices])
         record.timings["vertex values"] = round(record.timings.get("vertex values", 0.0) + time.perf_counter() - start, 3)
         return values
 
@@ -356,16 +362,31 @@ def derived_groups(config: RunConfig, store: Store, executor, record: RunRecord,
     if recompute:  # every derived group goes first, so that a run killed meanwhile leaves none of them stale
         for group in DERIVED_GROUPS:
             store.remove_group(group)
+    from .requirements import requirements_current, requirements_phase
+
+    if "requirements" not in derived and store.has_group("requirements"):
+        store.remove_group("requirements")  # it answers requirements no longer asked
+        log("requirements: the configuration asks none; the store's requirements group is removed")
     missing = [g for g in derived if not store.has_group(g)]
-    if "sensitivity" in derived and ("falsified" in missing or ("bounds" in missing and not wants["falsified"])):
+    if "requirements" in derived and "requirements" not in missing and not requirements_current(config, store):
+        log("requirements: the configuration asks other requirements than the store answers; answered again")
+        missing.append("requirements")
+    final_missing = "falsified" in missing or ("bounds" in missing and not wants["falsified"])
+    if "sensitivity" in derived and final_missing and "sensitivity" not in missing:
         missing.append("sensitivity")  # its width shares are those of the final bounds
+    if "requirements" in derived and final_missing and "requirements" not in missing:
+        missing.append("requirements")  # answered on the final bounds
     if not missing:
         log("bounds: already in the store (each group is written last and whole); nothing to recompute")
         return record
-    if missing == ["sensitivity"]:
-        from .importance import sensitivity_phase
+    if set(missing) <= {"sensitivity", "requirements"}:
+        if "sensitivity" in missing:
+            from .importance import sensitivity_phase
 
-        sensitivity_phase(config, store, record, log)
+            sensitivity_phase(config, store, record, log)
+        if "requirements" in missing:
+            requirements_phase(config, store, executor, record, log,
+                               evaluate=vertex_evaluator(config, store, executor, record))
         return record
 
     start = time.perf_counter()
@@ -400,12 +421,16 @@ def derived_groups(config: RunConfig, store: Store, executor, record: RunRecord,
                           attrs={**attrs, "timings": json.dumps(record.timings)})
     if "convergence" in missing:
         oa = convergence_phase(config, store, executor, edges, nested, evaluate, record, log, checked, oa)
+    refined = None
     if "falsified" in missing:
-        refinement_phase(config, store, executor, bounds, evaluate, record, log, checked, oa)
+        refined = refinement_phase(config, store, executor, bounds, evaluate, record, log, checked, oa)
     if "sensitivity" in missing:
         from .importance import sensitivity_phase
 
         sensitivity_phase(config, store, record, log)
+    if "requirements" in missing:
+        requirements_phase(config, store, executor, record, log, evaluate=evaluate,
+                           evidence=refined.V_evidence if refined is not None else None)
     if "guaranteed" in missing:
         guaranteed_phase(config, store, bounds, record, log)
     return record
@@ -531,7 +556,7 @@ def holdout_of(config: RunConfig, store: Store, executor, lower: np.ndarray, upp
 
 
 def refinement_phase(config: RunConfig, store: Store, executor, bounds: dict, evaluate, record: RunRecord, log,
-                     checked: dict | None = None, oa: OverApproximation | None = None) -> None:
+                     checked: dict | None = None, oa: OverApproximation | None = None) -> "Refinement":  # noqa: F821
     """The counterexample-guided loop of :func:`sts_core.refinement.refine` on the stored trajectories
     (P_b and the corners; P_s as the holdout set), with the falsification searches and the witness
     segments as tasks, into the ``falsified`` group with a record of every round."""
@@ -600,3 +625,4 @@ def refinement_phase(config: RunConfig, store: Store, executor, bounds: dict, ev
         + ("" if result.converged else " — BUDGET EXHAUSTED: known trajectories still leave the bounds")
         + (f"; holdout: {rec['holdout']['any']['k']} of {rec['holdout']['M']} leave, "
            f"epsilon = {rec['holdout']['any']['epsilon']:.4g} at beta = {tr['beta']:g}" if rec["holdout"] else ""))
+    return result

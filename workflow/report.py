@@ -58,6 +58,8 @@ _CAPTIONS = {
                               "bound on its total Sobol index over time"),
     "active_subspace.png": (None, "active subspace of the scaled sensitivities over the whole motion: spectrum and "
                                   "first direction"),
+    "requirements.png": (None, "each requirement not shown to hold: its signal, limits, final bounds and its "
+                               "counterexample (or the simulated trajectory nearest to violating it)"),
 }
 
 
@@ -193,11 +195,12 @@ def _markdown(summary: dict[str, Any], paper: bool) -> str:
                for g, log in (summary.get("repairs") or {}).items() for r in log]
     if repairs:
         L += ["**Repaired**: damaged data found and computed again: " + "; ".join(repairs) + ".", ""]
+    L += requirements_markdown(summary.get("requirements"))
     claims = summary.get("claims") or []
     if paper:
         L += ["Headline results beside the paper's (Narvaez-Aroche et al., DSCC 2018). Angles in degrees. "
               "`verdict` applies the stated criterion (see `sts_core.systems.sts.claims`); a claim that does not hold needs an "
-              "explanation, not a tolerance. A row marked *not deciding* is a second reading of the claim above it.", ""]
+              "explanation, not a tolerance.", ""]
     elif claims:
         L += ["Headline claims of the system, each with the criterion it is checked by.", ""]
     else:
@@ -210,8 +213,6 @@ def _markdown(summary: dict[str, Any], paper: bool) -> str:
         for r in claims:
             cells = [_fmt(r.get("ours_text")) if k == "ours" and r.get("ours_text")
                      else _fmt(r.get("holds" if k == "verdict" else k)) for k in head]
-            if r.get("decides") is False:
-                cells[head.index("verdict")] = f"({_fmt(r.get('holds'))}, not deciding)"
             L.append("| " + " | ".join(cells) + " |")
         L.append("")
     c = summary.get("containment") or {}
@@ -281,6 +282,34 @@ def _markdown(summary: dict[str, Any], paper: bool) -> str:
 
 
 
+def requirements_markdown(rows: list[dict] | None) -> list[str]:
+    """The report's requirements section: a table of the verdicts, margins, holdout bounds and counterexamples."""
+    if not rows:
+        return []
+    counts = {v: sum(r["verdict"] == v for r in rows) for v in ("holds", "violated", "undecided")}
+    L = ["## Requirements", "",
+         f"{counts['holds']} hold, {counts['violated']} violated, {counts['undecided']} undecided. **holds**: the final "
+         "bounds satisfy it at every time it asks about (as strong as the bounds: evidence, not proof); **violated**: "
+         "a simulated trajectory does not, beyond its integration error (the counterexample); **undecided**: the bounds "
+         "cross the limit and no trajectory found does. The margin is the robustness (positive: satisfied) in the "
+         "requirement's unit: from the bounds (the least any trajectory inside them can have) and from the simulated "
+         "trajectories (the least found); the worst case over the box lies between the two. ε: the probability that a "
+         "new trajectory from the box violates it is at most ε, with confidence 1 − β, from the k of M validation "
+         "trajectories (P_s) that do.", "",
+         "| requirement | verdict | margin: bounds / trajectories | decided at | ε (k of M) | counterexample or "
+         "nearest trajectory |", "|---|---|---|---|---|---|"]
+    for r in rows:
+        cex = r.get("counterexample")
+        where = (", ".join(f"{k} = {v:.4g}" for k, v in cex.items()) + f" ({r['nearest_source']})" if cex
+                 else f"nearest: {r['nearest_source']}" if r["nearest_source"] else "—")
+        search = f"; search: {r['simulations']} simulations" if r["simulations"] else ""
+        unit = "" if r["unit"] == "1" else f" {r['unit']}"
+        L.append(f"| **{_fmt(r['name'])}**: {_fmt(r['text'])} | **{r['verdict']}** | {_fmt(r['margin_lower'])} / "
+                 f"{_fmt(r['margin_upper'])}{unit} | t = {r['time']:g} s | {_fmt(r['epsilon'], 3)} "
+                 f"({r['k_validation']} of {r['M']}) | {where}{search} |")
+    return L + [""]
+
+
 def _pct(v: float | None) -> str:
     return "—" if v is None else f"{100 * v:.3g} %"
 
@@ -343,7 +372,7 @@ def sensitivity_markdown(sec: Mapping[str, Any], comps: Mapping[str, Components]
          "Σ_j (b_j − a_j)(max(|S̲_j|, |S̄_j|) + 2|d_j|) of the width of Proposition 1 "
          f"(from the {sec['bounds_from']} sensitivity bounds).", ""]
     if sec.get("claims"):
-        L += ["### The headline claims", "", "| claim | read at | dominant parameters (share of the width; S^T ≤; S ≥) |",
+        L += ["### The requirements and headline claims", "", "| requirement or claim | read at | dominant parameters (share of the width; S^T ≤; S ≥) |",
               "|---|---|---|"]
         for c in sec["claims"]:
             L.append(f"| {_fmt(c['claim'])} | {c['component']} at t = {c['t']:g} s | {_drivers(c['parameters'])} |")
@@ -414,8 +443,8 @@ def write_report(groups: dict[str, xr.Dataset], out_dir: Path, *, claims: list[d
                  description: ProblemDescription | None = None, tolerance: Mapping[str, float] | None = None,
                  trust: dict | None = None, convergence: dict | None = None, guaranteed: dict | None = None,
                  harder: dict | Callable[[], dict] | None = None, extra: dict | None = None,
-                 sensitivity: xr.Dataset | None = None, executor=None, drawing: _Drawing | None = None,
-                 sent: list[Path] | None = None) -> list[Path]:
+                 sensitivity: xr.Dataset | None = None, requirements: xr.Dataset | None = None, executor=None,
+                 drawing: _Drawing | None = None, sent: list[Path] | None = None) -> list[Path]:
     """Write every figure (PNG), ``summary.json`` and ``summary.md`` into ``out_dir``; return the paths.
 
     ``groups``: group name → xarray Dataset as stored ("reference", "bounds", "validation"; optionally
@@ -482,6 +511,9 @@ def write_report(groups: dict[str, xr.Dataset], out_dir: Path, *, claims: list[d
         paths.append(_save(F.time_series_figure(d, sym, comps[sym], max_drawn=max_drawn, title=title + val_txt),
                            out_dir / file))
 
+    req_rows = S.requirements_rows(requirements) if requirements is not None else []
+    if any(r["verdict"] != "holds" for r in req_rows):
+        paths.append(_save(F.requirements_figure(requirements, d, comps), out_dir / "requirements.png"))
     series("x", "states", "State", "states.png")
     series("y", "outputs", "Output", "outputs.png")
     if paper:
@@ -534,6 +566,7 @@ def write_report(groups: dict[str, xr.Dataset], out_dir: Path, *, claims: list[d
     summary = {
         "system": system,
         "verdict": verdict or [],
+        "requirements": req_rows,
         "claims": rows,
         "containment": contain,
         "timings": timings,
@@ -553,7 +586,9 @@ def write_report(groups: dict[str, xr.Dataset], out_dir: Path, *, claims: list[d
     if sensitivity is not None:
         from .importance import summary as sensitivity_summary
 
-        summary["sensitivity"] = sensitivity_summary(sensitivity, rows)
+        decided = [{"claim": f"requirement {r['name']!r} ({r['verdict']})", "symbol": r["symbol"],
+                    "component": r["signal"].split(".")[-1], "t": r["time"]} for r in req_rows if r.get("symbol")]
+        summary["sensitivity"] = sensitivity_summary(sensitivity, decided + rows)
     summary.update(extra or {})
     harder = harder() if callable(harder) else harder
     summary.update(harder or {})
@@ -678,5 +713,5 @@ def report_from_store(store_path: str | Path, out_dir: Path, max_figure_samples:
                         timings=timings, validation_counts=validation_counts, verdict=S.verdict_lines(trust),
                         description=description, tolerance=tol, trust=trust, convergence=conv, guaranteed=sound,
                         harder=harder_sections, extra=extra,
-                        sensitivity=lazy["sensitivity"].load() if "sensitivity" in lazy else None, executor=executor,
-                        drawing=drawing, sent=sent)
+                        sensitivity=lazy["sensitivity"].load() if "sensitivity" in lazy else None,
+                        requirements=S.open_requirements(path), executor=executor, drawing=drawing, sent=sent)

@@ -55,11 +55,16 @@ def _store_status(path: Path, attrs: dict, verify: bool) -> dict:
                                 "missing": missing, "damaged": damaged,
                                 "failed_samples": int(np.sum(status > 0)), "repairs": store.repairs(group)}
         complete &= not missing
-    for group in ("reference", "bounds", "convergence", "falsified", "sensitivity", "guaranteed"):
+    for group in ("reference", "bounds", "convergence", "falsified", "sensitivity", "requirements", "guaranteed"):
         present = (path / group).exists()
         bad = store.group_damage(group, verify=verify and group != "reference") if present else []
         out["groups"][group] = {"present": present and not bad, **({"damaged": bad} if bad else {})}
         complete &= not bad
+    if out["groups"]["requirements"]["present"]:  # the questions last asked of the store, and their answers
+        from .summary import requirements_rows
+
+        rows = requirements_rows(path)
+        out["groups"]["requirements"]["verdicts"] = {r["name"]: r["verdict"] for r in rows}
     config = json.loads(attrs["config"])  # complete: every group this configuration asks for is written
     complete &= all(g in out["groups"] for g in sample_groups(config))
     complete &= all(out["groups"][g]["present"] for g in derived_groups_wanted(config))

@@ -414,6 +414,11 @@ def refinement_verdict(store_path: str | Path) -> tuple[bool | None, str]:
     if not (path / "falsified" / "zarr.json").exists():
         return None, "bounds not confirmed: the refinement (falsification) did not run"
     rec = json.loads(xr.open_zarr(path, group="falsified", consolidated=False).attrs["record"])
+    against = contradictions(path)
+    if against:
+        return False, (f"bounds NOT confirmed: {len(against)} trajectory(ies) of the requirements' counterexample "
+                       f"searches leave the final over-approximation (e.g. {against[0]['component']} at t = "
+                       f"{against[0]['t']:g} s, by {against[0]['excess']:.3g})")
     if rec["converged"]:
         return True, (f"bounds confirmed: no known trajectory leaves the final over-approximation "
                       f"({len(rec['rounds'])} refinement round(s))")
@@ -422,6 +427,70 @@ def refinement_verdict(store_path: str | Path) -> tuple[bool | None, str]:
             "before a falsification search ran")
     return False, (f"bounds NOT confirmed: the refinement budget ran out after {len(rec['rounds'])} round(s) {what}; "
                    "raise falsification.max_rounds")
+
+
+# ----------------------------------------------------------------------------------------------
+# Requirements (the requirements group's)
+
+
+def requirements_rows(source: str | Path | xr.Dataset) -> list[dict[str, Any]]:
+    """One row per requirement from a store's ``requirements`` group (or the group itself): its name, the
+    requirement in one line, the verdict and why, the margins in its unit, where it is decided, the holdout
+    ε_req, the counterexample's parameters and source, the search's simulations."""
+    ds = source if isinstance(source, xr.Dataset) else open_requirements(source)
+    if ds is None:
+        return []
+    specs = {r["name"]: r for r in json.loads(ds.attrs.get("requirements", "[]"))}
+    params = [str(p) for p in ds["param"].values]
+    rows = []
+    for k, name in enumerate(str(n) for n in ds["requirement"].values):
+        one = ds.isel(requirement=k)
+        cex = one["counterexample_p"].values
+        rows.append({
+            "name": name, "text": str(one["text"].values), "verdict": str(one["verdict"].values),
+            "reason": str(one["reason"].values), "unit": str(one["unit"].values),
+            "margin_lower": float(one["margin_lower"]), "margin_upper": float(one["margin_upper"]),
+            "time": float(one["time"]), "k_validation": int(one["k_validation"]), "M": int(ds.attrs.get("M", 0)),
+            "epsilon": float(one["epsilon"]), "simulations": int(one["simulations"]),
+            "nearest_source": str(one["nearest_source"].values),
+            "counterexample": dict(zip(params, cex.tolist())) if np.all(np.isfinite(cex)) else None,
+            "counterexample_value": float(one["counterexample_value"]),
+            "signal": str(one["signal"].values), "symbol": specs.get(name, {}).get("symbol"),
+            "note": specs.get(name, {}).get("spec", {}).get("note", ""), "source": specs.get(name, {}).get("source"),
+        })
+    return rows
+
+
+def contradictions(path: str | Path) -> list[dict[str, Any]]:
+    """The trajectories the requirements' searches found outside the final bounds (their own data contradicting
+    them): requirement, p, t, component, excess; [] when none."""
+    path = Path(path)
+    if not (path / "requirements" / "zarr.json").exists():
+        return []
+    return json.loads(xr.open_zarr(path, group="requirements", consolidated=False).attrs.get("contradicted", "[]"))
+
+
+def open_requirements(path: str | Path) -> xr.Dataset | None:
+    """The store's ``requirements`` group, loaded (None when the run answered none)."""
+    path = Path(path)
+    if not (path / "requirements" / "zarr.json").exists():
+        return None
+    return xr.open_zarr(path, group="requirements", consolidated=False).load()
+
+
+def requirements_verdict(store_path: str | Path) -> tuple[dict[str, int], str]:
+    """(count per verdict, one line naming the violated and undecided requirements) of a store; ({}, "") when
+    it answers none."""
+    rows = requirements_rows(store_path)
+    if not rows:
+        return {}, ""
+    counts = {v: sum(r["verdict"] == v for r in rows) for v in ("holds", "violated", "undecided")}
+    named = [f"{r['name']!r} {r['verdict']}"
+             + (f" by {-r['margin_upper']:.4g}{'' if r['unit'] == '1' else ' ' + r['unit']} at t = {r['time']:g} s"
+                if r["verdict"] == "violated" else "")
+             for r in rows if r["verdict"] != "holds"]
+    return counts, (f"requirements: {counts['holds']} hold, {counts['violated']} violated, {counts['undecided']} "
+                    "undecided" + (f" ({'; '.join(named)})" if named else ""))
 
 
 def guaranteed_summary(g: xr.Dataset) -> dict[str, Any]:

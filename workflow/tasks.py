@@ -97,7 +97,7 @@ def run_chunk(store_path: str, config_json: str, group: str, chunk: int, threads
     limit_threads(threads)
     started, start = time.time(), time.perf_counter()
     config = load_config(config_json)
-    store = Store.open_or_create(store_path, config.data, config.hash, version="")
+    store = Store.open_or_create(store_path, config.identity, config.hash, version="")
     region = store.chunk_slice(group, chunk)
     p = store.read_region(group, "p", region)  # this chunk's region only: constant cost in the store's size
     sol = simulate(config, p, sensitivities=(group == "samples"))
@@ -131,7 +131,7 @@ def analyse_design(store_path: str, config_json: str, threads: int | None = 1) -
         config = load_config(config_json)
     except Exception as exc:  # a failed design is data: no store is made for it
         return {**out, "reason": f"{type(exc).__name__}: {exc}", "seconds": round(time.perf_counter() - start, 3)}
-    store = Store.open_or_create(store_path, config.data, config.hash, package_version())
+    store = Store.open_or_create(store_path, config.identity, config.hash, package_version())
     record = RunRecord()
     with RunLock(store.path):
         for task in integration_tasks(config, store, record, lambda m: None):
@@ -354,7 +354,7 @@ def check_chunk(store_path: str, config_json: str, group: str, chunk: int, bound
 
     limit_threads(threads)
     config = load_config(config_json)
-    store = Store.open_or_create(store_path, config.data, config.hash, version="")
+    store = Store.open_or_create(store_path, config.identity, config.hash, version="")
     region = store.chunk_slice(group, chunk)
     p, status, V = chunk_values(config, store, group, chunk)
     out = []
@@ -392,7 +392,7 @@ def trajectory_hull(store_path: str, config_json: str, threads: int | None = 1) 
 
     limit_threads(threads)
     config = load_config(config_json)
-    store = Store.open_or_create(store_path, config.data, config.hash, version="")
+    store = Store.open_or_create(store_path, config.identity, config.hash, version="")
     lower = upper = None
     for group in ("samples", "validation"):
         if not store.has_group(group):
@@ -448,3 +448,43 @@ def render_png(figure: bytes, dpi: int, threads: int | None = None) -> bytes:
     buffer = io.BytesIO()
     figure.savefig(buffer, dpi=dpi, format="png")
     return buffer.getvalue()
+
+
+def trajectory_values(config_json: str, P: np.ndarray, threads: int | None = 1) -> np.ndarray:
+    """[x, y, u] (k, T, n_x + n_y + n_u) of the closed loop at parameters P, NaN rows where the integration failed."""
+    limit_threads(threads)
+    config = load_config(config_json)
+    sol = simulate(config, P, sensitivities=False)
+    V = config.description.values(sol.x, P)
+    V[sol.status != 0] = np.nan
+    return V
+
+
+def requirement_chunk(store_path: str, config_json: str, group: str, chunk: int, threads: int | None = 1) -> dict:
+    """The robustness of every requirement on each trajectory of one stored chunk (:func:`sts_core.requirements.robustness`):
+    per requirement (rows) and sample (columns) ρ (NaN where the integration failed), the output-time index and the
+    binding limit where it is decided, and the value there; with the chunk's first sample index."""
+    from sts_core.requirements import robustness
+
+    limit_threads(threads)
+    config = load_config(config_json)
+    store = Store.open_or_create(store_path, config.identity, config.hash, version="")
+    _, _, V = chunk_values(config, store, group, chunk)
+    ref, t = reference_values(config), config.description.t_eval
+    found = [robustness(req, V, ref, t) for req in config.requirements]
+    return {"start": store.chunk_slice(group, chunk).start,
+            **{key: np.stack([getattr(r, key) for r in found]) for key in ("rho", "t", "side", "v")}}
+
+
+def requirement_search(config_json: str, name: str, starts: np.ndarray, threads: int | None = 1):
+    """The counterexample search of one requirement (:func:`sts_core.requirements.search_counterexample`) from
+    ``starts``, its simulations with sensitivities in this process."""
+    from sts_core.requirements import search_counterexample
+
+    limit_threads(threads)
+    config = load_config(config_json)
+    req = next(r for r in config.requirements if r.name == name)
+    d, tr = config.description, config["trust"]
+    return search_counterexample(req, lambda P: stacked_sensitivities(config_json, P, threads)[::-1], starts,
+                                 d.box.lower, d.box.upper, reference_values(config), d.t_eval, budget=req.budget,
+                                 rtol=tr["rtol"], atol=tr["atol"])

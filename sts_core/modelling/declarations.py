@@ -52,9 +52,11 @@ class Declarations:
     control: Callable
     dynamics: Callable
     output: Callable
+    requirements: tuple[Mapping[str, Any], ...] = ()
 
     def describe(self) -> dict[str, Any]:
-        """Everything declared but the functions, JSON-ready (a part of the model's identity)."""
+        """Everything declared but the functions and the requirements, JSON-ready (a part of the model's
+        identity: requirements are questions asked of the results, not a part of them)."""
         return {"name": self.name, "title": self.title,
                 **{kind: {"names": list(c.names), "units": list(c.units), "long_names": list(c.long_names)}
                    for kind, c in (("states", self.states), ("parameters", self.parameters),
@@ -65,7 +67,7 @@ class Declarations:
 
 
 REQUIRED = ("states", "parameters", "inputs", "outputs", "x0", "time", "control", "dynamics", "output")
-OPTIONAL = ("title", "long_names", "display", "signals")
+OPTIONAL = ("title", "long_names", "display", "signals", "requirements")
 
 
 def _names(value: Any, key: str) -> dict[str, str]:
@@ -218,6 +220,13 @@ def declarations(namespace: Mapping[str, Any], name: str = "model", overrides: M
             raise ModelError(f"x0.{key}: not a state (states: {', '.join(states)})")
     x0_values = np.array([_number(x0[s], f"x0.{s}") for s in states])
     t_eval = _time(overrides["time"], "model.time") if "time" in overrides else _time(namespace["time"])
+    if "claims" in namespace:
+        raise ModelError("claims: not a declaration of a model file; its requirements are `requirements = [{\"name\": "
+                         "..., \"signal\": ..., \"upper\": ...}, ...]`")
+    requirements = namespace.get("requirements", ())
+    if not isinstance(requirements, (list, tuple)) or not all(isinstance(r, Mapping) for r in requirements):
+        raise ModelError(f"requirements: expected a list of dicts (name, signal, lower and/or upper, always, at or "
+                         f"eventually, relative, unit), got {requirements!r}")
     title = namespace.get("title", name)
     if not isinstance(title, str):
         raise ModelError(f"title: expected a string, got {title!r}")
@@ -228,4 +237,5 @@ def declarations(namespace: Mapping[str, Any], name: str = "model", overrides: M
         inputs=_components(inputs, long_names, display, "input"),
         outputs=_components(outputs, long_names, display, "output"),
         box=box, x0=x0_values, t_eval=t_eval, signals=_signals(namespace.get("signals"), t_eval),
-        control=namespace["control"], dynamics=namespace["dynamics"], output=namespace["output"])
+        control=namespace["control"], dynamics=namespace["dynamics"], output=namespace["output"],
+        requirements=tuple(dict(r) for r in requirements))

@@ -154,4 +154,4 @@ def model_description(eq: Equations, kernels: ModuleType | None = None, rtol: fl
         box=d.box, t_eval=d.t_eval, system=system, output_map=maps.outputs, output_sensitivity=maps.output_sensitivity,
         input_map=maps.inputs, input_sensitivity=maps.input_sensitivity,
         reference={"x_hat": sol.x[0], "y_hat": maps.outputs(sol.x, nominal)[0], "u_hat": maps.inputs(sol.x, nominal)[0]},
-        claims=None, rtol=rtol, atol=atol)
+        claims=None, requirements=d.requirements, rtol=rtol, atol=atol)

@@ -41,10 +41,8 @@ def test_all_claims_hold():
     rows = headline_claims(**a, containment={"x": ok, "y": 1.0, "u": ok})
     by = {r.claim.split(" [")[0]: r for r in rows}
     assert all(r.holds for r in rows), [r for r in rows if not r.holds]
-    assert len(rows) == 14
-    assert by["θ1(tf) bounds within ±0.5° of vertical (90°)"].ours == pytest.approx(0.3)
-    second = by["θ1(tf) bounds within ±0.5° of the reference θ̂1(tf) = 90.00°"]
-    assert second.ours == pytest.approx(0.3) and not second.decides   # the reference ends at 90°: one reading
+    assert len(rows) == 10  # θ1(tf), θ2 and θ3 are the system's requirements (test_requirements.py)
+    assert not any(r.claim.startswith(("θ1", "θ2", "θ3")) for r in rows)
     assert by["yCoM bounds up to ±5 cm from the reference"].ours == pytest.approx(4.8, abs=1e-3)
     assert by["ẏCoM bounds up to ±2 cm/s from the reference"].ours == pytest.approx(2.1, abs=1e-3)
     assert by["τs bounds up to ±40 N·m from û"].ours == pytest.approx(41.0, abs=1e-3)
@@ -66,7 +64,7 @@ def test_claims_that_fail():
     bad = containment(V, np.full((T, 4), -1.0), np.full((T, 4), 1.0))
     rows = headline_claims(**a, containment={"u": bad})
     failing = {r.claim.split(" ")[0] for r in rows if not r.holds}
-    assert failing == {"θ1(tf)", "θ2", "θ3", "yCoM", "τs", "Fx", "every"}
+    assert failing == {"yCoM", "τs", "Fx", "every"}
     row = rows[-1]
     assert "1 of" in row.ours_text and "1 failed" in row.ours_text
     # a containment that is complete but has a failed sample does not hold either
@@ -94,25 +92,6 @@ def test_magnitudes_within_a_stated_relative_tolerance():
     # ... and the default run's Fx (8.56 N, −14 %) holds, its τs (22.7 N·m, −43 %) and ẏCoM (2.98, +49 %) do not
     rows = {r.claim.split(" ")[0]: r for r in headline_claims(**_arrays(dev_vy_cms=2.98, dev_u=(12.0, 22.7, 8.56, 13.45)))}
     assert rows["Fx"].holds and rows["Fy"].holds and not rows["τs"].holds and not rows["ẏCoM"].holds
-
-
-def test_theta1_both_readings_and_the_vertical_decides():
-    """The STS default: θ̂1(tf) = 90.21°, final bounds [−0.20°, +0.68°] about 90°: the vertical reading
-    (0.68° > 0.5°) decides and fails; about the reference ([−0.41°, +0.47°]) it would hold."""
-    a = _arrays()
-    ref_tf = np.pi / 2 + np.deg2rad(0.2136)
-    a["x_hat"][-1, 0] = ref_tf
-    a["x_lower"][-1, 0], a["x_upper"][-1, 0] = np.pi / 2 + np.deg2rad(-0.1994), np.pi / 2 + np.deg2rad(0.6842)
-    rows = [r for r in headline_claims(**a) if r.claim.startswith("θ1(tf)")]
-    vertical, reference = rows
-    assert vertical.decides and not vertical.holds and vertical.ours == pytest.approx(0.6842)
-    assert "[-0.20°, +0.68°] about 90°" in vertical.ours_text and "decides" in vertical.criterion
-    assert not reference.decides and reference.holds and reference.ours == pytest.approx(0.6842 - 0.2136)
-    assert "90.21°" in reference.claim and "[-0.41°, +0.47°]" in reference.ours_text
-    assert "does not decide" in reference.criterion
-    table = claims_table(rows)
-    assert "| no |" in table and "| (yes, not deciding) |" in table
-    assert reference.to_dict()["decides"] is False
 
 
 def test_shapes_are_checked():

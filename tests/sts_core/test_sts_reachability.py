@@ -10,7 +10,9 @@ import numpy as np
 import pytest
 
 from sts_core.bounds import sampled_bounds
+from sts_core.requirements import bounds_margin, merge_specs, parse_requirements
 from sts_core.systems.sts.claims import claims_table, headline_claims
+from sts_core.systems.sts.configuration import requirements
 from sts_core.systems.sts.com import output_sensitivity, zeta
 from sts_core.overapprox import over_approximate
 from sts_core.parameters import latin_hypercube
@@ -131,19 +133,27 @@ def test_headline_claims_run_on_the_model(sts):
         return {r.claim.split(" [")[0]: r for r in rows}
 
     by = claims()
-    assert len(by) == 14 and claims_table(list(by.values())).count("\n") == 15
+    assert len(by) == 10 and claims_table(list(by.values())).count("\n") == 11
     for key in ("initial CoM (xCoM, yCoM) of the reference", "CoM velocity reference at t = 1.75 s",
-                "θ2 bounds never positive: max of the upper bound", "θ3 bounds never negative: min of the lower bound",
                 *(f"every validation trajectory inside its {k} bounds" for k in "xyu")):
-        assert by[key].holds and by[key].decides, by[key]
-    assert by["θ2 bounds never positive: max of the upper bound"].ours < -3.0
-    assert by["θ3 bounds never negative: min of the lower bound"].ours > 9.0
-    theta1 = [r for k, r in by.items() if k.startswith("θ1(tf)")]
-    assert [r.decides for r in theta1] == [True, False]
+        assert by[key].holds, by[key]
+    # the paper's statements about the motion are the system's requirements, answered on the same bounds
+    reqs = {r.name: r for r in parse_requirements(merge_specs(requirements(), []), desc)}
+    stacked = {side: np.concatenate([bounds[f"{k}_{side}"] for k in "xyu"], axis=1) for side in ("lower", "upper")}
+    ref = np.concatenate([desc.reference[f"{k}_hat"] for k in "xyu"], axis=1)
+
+    def margin(name, lower=stacked["lower"], upper=stacked["upper"]):
+        return bounds_margin(reqs[name], lower, upper, ref, sts["t"])
+
+    assert margin("theta2 never positive")[0] == pytest.approx(-np.rad2deg(oa["x"].upper[:, 1].max()))
+    assert margin("theta3 never negative")[0] == pytest.approx(np.rad2deg(oa["x"].lower[:, 2].min()))
+    assert margin("theta2 never positive")[0] > 3.0 and margin("theta3 never negative")[0] > 9.0
     ref_tf = np.rad2deg(desc.reference["x_hat"][-1, 0])
-    assert ref_tf == pytest.approx(90.2136, abs=1e-3) and f"{ref_tf:.2f}°" in theta1[1].claim
-    assert theta1[0].ours == pytest.approx(max(abs(np.rad2deg(oa["x"].lower[-1, 0]) - 90),
-                                               abs(np.rad2deg(oa["x"].upper[-1, 0]) - 90)))
+    assert ref_tf == pytest.approx(90.2136, abs=1e-3)
+    lo_tf, up_tf = np.rad2deg(oa["x"].lower[-1, 0]), np.rad2deg(oa["x"].upper[-1, 0])
+    assert margin("theta1 upright at tf")[0] == pytest.approx(min(90.5 - up_tf, lo_tf - 89.5))
+    assert margin("theta1 within 0.5 deg of the reference at tf")[0] == pytest.approx(
+        min(0.5 - (up_tf - ref_tf), (lo_tf - ref_tf) + 0.5))
     u_hat, y_hat = desc.reference["u_hat"], desc.reference["y_hat"]
     fx = float(np.max(np.maximum(oa["u"].upper[:, 2] - u_hat[:, 2], u_hat[:, 2] - oa["u"].lower[:, 2])))
     assert by["Fx bounds up to ±10 N from û"].ours == pytest.approx(fx)
@@ -159,7 +169,9 @@ def test_headline_claims_run_on_the_model(sts):
     bad = claims(u_upper=u_up, u_lower=u_lo, x_upper=x_up, y_lower=y_lo)
     assert not bad["Fx bounds up to ±10 N from û"].holds
     assert bad["Fx bounds up to ±10 N from û"].ours == pytest.approx(max(12.5, fx))
-    assert not bad["θ2 bounds never positive: max of the upper bound"].holds
+    up = stacked["upper"].copy()
+    up[100, 1] = np.deg2rad(0.1)
+    assert margin("theta2 never positive", upper=up)[0] == pytest.approx(-0.1)
     assert not bad["ẏCoM bounds up to ±2 cm/s from the reference"].holds
     bad_c = dict(contained, y=containment(sts["mc"]["y"], oa["y"].lower, oa["y"].upper - 0.01))
     rows = desc.claims(sts["t"], *(bounds[f"{k}_{side}"] for k in "xyu" for side in ("lower", "upper")),

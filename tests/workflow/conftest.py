@@ -68,13 +68,17 @@ def tiny_config(tmp_path: Path) -> Path:
     return path
 
 
+ANSWERED = (0, 6, 7)  # a finished run: done, or a requirement violated (6) or undecided (7), tested on their own
+
+
 def sts_reach(*args: str, env: dict | None = None, check: bool = True) -> subprocess.CompletedProcess:
     """The command line in a real process (``python -m workflow.cli`` of this checkout; the installed
-    wheel's ``sts-reach`` is tested in test_install.py)."""
+    wheel's ``sts-reach`` is tested in test_install.py). ``check``: the command finished (:data:`ANSWERED`: the
+    paper's own requirement on θ1(tf) is violated, exit 6, in most STS runs)."""
     full_env = {**os.environ, **(env or {})}
     proc = subprocess.run([sys.executable, "-m", "workflow.cli", *args], capture_output=True, text=True,
                           env=full_env, timeout=900)
-    if check and proc.returncode != 0:
+    if check and proc.returncode not in ANSWERED:
         raise AssertionError(f"sts-reach {' '.join(args)} exited {proc.returncode}:\n{proc.stderr[-4000:]}")
     return proc
 

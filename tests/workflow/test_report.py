@@ -7,7 +7,6 @@ validation samples on the paper's 351 times, bounds that contain them by constru
 from __future__ import annotations
 
 import json
-import math
 from pathlib import Path
 
 import numpy as np
@@ -143,7 +142,7 @@ def test_summary_numbers(report, groups):
     # the shipped claims path: the engine's headline claims on the final (falsified) bounds
     claims = {r["claim"].split(" [")[0]: r for r in summary["claims"]}
     for r in summary["claims"]:
-        assert {"claim", "paper", "ours", "holds", "criterion", "decides"} <= set(r) and r["bounds"] == "falsified"
+        assert {"claim", "paper", "ours", "holds", "criterion"} <= set(r) and r["bounds"] == "falsified"
     com = claims["initial CoM (xCoM, yCoM) of the reference"]
     assert com["ours"] == pytest.approx([0.309, 0.6678]) and com["holds"] is True
     ref = groups["reference"]
@@ -155,10 +154,7 @@ def test_summary_numbers(report, groups):
                                   ref["y_hat"].values[:, 1] - b["y_lower"].values[:, 1])) * 100)
     row = claims["yCoM bounds up to ±5 cm from the reference"]
     assert row["ours"] == pytest.approx(dev) and row["holds"] is (abs(dev - 5) <= 1.0)
-    th2 = claims["θ2 bounds never positive: max of the upper bound"]
-    assert th2["ours"] == pytest.approx(math.degrees(b["x_upper"].values[:, 1].max()))
-    theta1 = [r for r in summary["claims"] if r["claim"].startswith("θ1(tf)")]
-    assert [r["decides"] for r in theta1] == [True, False]
+    assert not any(k.startswith(("θ1", "θ2", "θ3")) for k in claims)  # the system's requirements now
     for s in ("x", "y", "u"):
         r = claims[f"every validation trajectory inside its {s} bounds"]
         assert r["ours"] == 100.0 and r["holds"] is True

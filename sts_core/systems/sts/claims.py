@@ -16,16 +16,14 @@ Three kinds of claim, three criteria:
   alike. 20 % is a convention, a little tighter than the rounding of the coarsest of these numbers
   ("±2" covers 1.5–2.5, ±25 %); the ratio ours/X is printed in each row so that a reader can apply
   another. (On the default run it decides one row: Fx, 8.56 N against 10, −14 %.)
-- **Inequalities** ("θ2 never positive", "θ3 never negative", "θ1(tf) within ±0.5°", "every
-  validation trajectory inside"): checked exactly, as stated.
+- **Inequalities** ("every validation trajectory inside"): checked exactly, as stated.
 
-θ1(tf) has two readings, both reported. The paper states it about the vertical (90°): max |bound −
-90°| at tf ≤ 0.5°. Every other bound claim is a deviation from the reference, and our reference
-ends at θ̂1(tf) = 90.21°, not 90° (the authors' ends at 90.0002°, ``sts_core/systems/sts/data``): read about
-θ̂1(tf) the row isolates the spread due to the parameters. The vertical reading decides: it is the
-claim as printed (the final posture is upright to within 0.5°), and reading it about our reference
-would absorb a real difference of ours (a reference 0.21° past vertical) into the criterion. The
-reference reading is a second row, marked as not deciding (``Claim.decides``).
+The paper's statements about the motion itself (θ2 never positive, θ3 never negative, θ1(tf) within ±0.5° of
+vertical) are not claims about the bounds' size but requirements on every trajectory: they are the system's
+requirements (``data/sts.toml``), answered holds, violated (with a counterexample) or undecided by
+:mod:`sts_core.requirements`, in the report's requirements table. θ1(tf) is read about the vertical (90°), the
+claim as printed; our reference ends at θ̂1(tf) = 90.21°, not 90° (the authors' ends at 90.0002°), so a
+second requirement reads it about θ̂1(tf): the spread due to the parameters alone.
 """
 
 from __future__ import annotations
@@ -46,11 +44,9 @@ MAGNITUDE_RTOL = 0.2
 
 @dataclass(frozen=True)
 class Claim:
-    """One row. ``decides``: False for a second reading of a claim reported beside the deciding row
-    (its ``holds`` applies the same criterion but is not the verdict on the claim). ``symbol``,
-    ``component``, ``t``: where a claim on the bounds is decided (x, y or u; the component's name; the
-    time), so that the report can name the parameters that dominate it; None for a claim on the
-    reference or on the validation set."""
+    """One row. ``symbol``, ``component``, ``t``: where a claim on the bounds is decided (x, y or u; the
+    component's name; the time), so that the report can name the parameters that dominate it; None for a
+    claim on the reference or on the validation set."""
 
     claim: str
     paper: str
@@ -58,7 +54,6 @@ class Claim:
     ours_text: str
     holds: bool
     criterion: str
-    decides: bool = True
     symbol: str | None = None
     component: str | None = None
     t: float | None = None
@@ -134,31 +129,6 @@ def headline_claims(
                       f"({x0:.4f}, {y0:.5f})", _agrees(x0, "0.309") and _agrees(y0, "0.6678"),
                       "each coordinate within half a unit of the printed last digit"))
 
-    deg = np.rad2deg
-    lo_v, up_v = float(deg(x_lower[-1, 0] - np.pi / 2)), float(deg(x_upper[-1, 0] - np.pi / 2))
-    dev = max(abs(lo_v), abs(up_v))
-    rows.append(Claim("θ1(tf) bounds within ±0.5° of vertical (90°) [deg]", "±0.5", dev,
-                      f"±{dev:.3f} ([{lo_v:+.2f}°, {up_v:+.2f}°] about 90°)", dev <= 0.5,
-                      "max |bound − 90°| at tf ≤ 0.5°; this reading decides: the claim as printed is about the "
-                      "vertical (an upright final posture)", symbol="x", component="theta1", t=float(t[-1])))
-    ref_tf = float(deg(x_hat[-1, 0]))
-    lo_r, up_r = float(deg(x_lower[-1, 0] - x_hat[-1, 0])), float(deg(x_upper[-1, 0] - x_hat[-1, 0]))
-    dev_r = max(abs(lo_r), abs(up_r))
-    rows.append(Claim(f"θ1(tf) bounds within ±0.5° of the reference θ̂1(tf) = {ref_tf:.2f}° [deg] (second reading)",
-                      "±0.5", dev_r, f"±{dev_r:.3f} ([{lo_r:+.2f}°, {up_r:+.2f}°] about θ̂1(tf))", dev_r <= 0.5,
-                      "max |bound − θ̂1(tf)| at tf ≤ 0.5°; does not decide: the spread due to the parameters alone, "
-                      f"without the reference's own {ref_tf - 90:+.2f}° from vertical", decides=False,
-                      symbol="x", component="theta1", t=float(t[-1])))
-
-    th2 = float(np.rad2deg(np.max(x_upper[:, 1])))
-    rows.append(Claim("θ2 bounds never positive: max of the upper bound [deg]", "≤ 0", th2, f"{th2:.3f}",
-                      th2 <= 0.0, "max_t r̄_θ2(t) ≤ 0", symbol="x", component="theta2",
-                      t=float(t[np.argmax(x_upper[:, 1])])))
-    th3 = float(np.rad2deg(np.min(x_lower[:, 2])))
-    rows.append(Claim("θ3 bounds never negative: min of the lower bound [deg]", "≥ 0", th3, f"{th3:.3f}",
-                      th3 >= 0.0, "min_t r̲_θ3(t) ≥ 0", symbol="x", component="theta3",
-                      t=float(t[np.argmin(x_lower[:, 2])])))
-
     def magnitude(label: str, deviation: tuple[float, int], scale: float, printed: float, unit: str, ref: str,
                   symbol: str, component: str) -> Claim:
         v = deviation[0] * scale
@@ -196,9 +166,9 @@ def headline_claims(
 
 
 def claims_table(rows: Sequence[Claim]) -> str:
-    """Markdown table of :func:`headline_claims` rows (a row that does not decide: its holds in brackets)."""
+    """Markdown table of :func:`headline_claims` rows."""
     lines = ["| claim | paper | ours | holds |", "|---|---|---|---|"]
     for r in rows:
         holds = "yes" if r.holds else "no"
-        lines.append(f"| {r.claim} | {r.paper} | {r.ours_text} | {holds if r.decides else f'({holds}, not deciding)'} |")
+        lines.append(f"| {r.claim} | {r.paper} | {r.ours_text} | {holds} |")
     return "\n".join(lines)

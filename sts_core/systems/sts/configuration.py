@@ -17,8 +17,16 @@ from .problem import STSProblem
 
 
 def defaults() -> dict[str, dict]:
-    """The paper's values of the sections this plug-in owns (``data/sts.toml``)."""
-    return read_toml("sts_core.systems.sts", "data/sts.toml")
+    """The paper's values of the sections this plug-in owns (``data/sts.toml``; its ``[[requirement]]``
+    tables are the system's requirements, :func:`requirements`)."""
+    data = read_toml("sts_core.systems.sts", "data/sts.toml")
+    data.pop("requirement", None)
+    return data
+
+
+def requirements() -> tuple[dict, ...]:
+    """The paper's statements about the motion as requirements (``data/sts.toml``'s ``[[requirement]]``)."""
+    return tuple(read_toml("sts_core.systems.sts", "data/sts.toml").get("requirement", ()))
 
 
 def _box(cfg: dict) -> ParameterBox:
@@ -98,9 +106,11 @@ def _gain(value) -> tuple[np.ndarray, np.ndarray]:
 
 
 def build(cfg: dict) -> ProblemDescription:
+    from dataclasses import replace
+
     from .plugin import description
 
-    return description(problem_from_config(cfg))
+    return replace(description(problem_from_config(cfg)), requirements=requirements())
 
 
 STS_DESIGN_KEYS = ("Q", "R", "S", "Q_scale", "R_scale", "S_scale", "input_weights", "final_com", "final_theta2_deg",
