@@ -86,7 +86,7 @@ def open_comparison(path: str | Path, kind: str = KIND) -> Path:
 
 
 def design_store(root: Path, design: Design) -> Store:
-    return Store.open_or_create(root / "designs" / design.key, design.config.data, design.config.hash,
+    return Store.open_or_create(root / "designs" / design.key, design.config.identity, design.config.hash,
                                 package_version())
 
 
@@ -294,20 +294,62 @@ def write_root_groups(pool: Pool, root: Path, stores: dict[str, Store], record: 
     n_samples = scores.pop("n_samples")
     spearman = scores.pop("spearman")
     normalise = scores.pop("normalise")
+    answers, requirement = requirement_answers(names, stores, record, len(shared.description.parameters))
     write("ranking", "ranking", {**scores, "status": status, "reason": reason, "confirmed": confirmed,
-                                 "epsilon": epsilon}, {"spearman": json.dumps(spearman),
+                                 "epsilon": epsilon, **answers}, {"spearman": json.dumps(spearman),
                                                        "metrics": json.dumps([m.to_dict() for m in pool.metrics]),
                                                        "baseline": pool.baseline, "combine": pool.combine,
                                                        "normalise": normalise, "normalise_asked": pool.normalise},
-          metric=metric, metric_group=groups, n_samples=np.asarray(n_samples, dtype=np.int64))
+          metric=metric, metric_group=groups, n_samples=np.asarray(n_samples, dtype=np.int64), requirement=requirement)
+
+
+def requirement_answers(names: list[str], stores: dict[str, Store], record: ComparisonRecord, n_p: int
+                        ) -> tuple[dict[str, np.ndarray], xr.DataArray]:
+    """Each analysed design's verdicts, margins and counterexamples from its ``requirements`` group (every
+    requirement any design answers, in order of appearance): the ranking's requirement variables, and their
+    ``requirement`` coordinate."""
+    answered: dict[str, xr.Dataset] = {}
+    for name in names:
+        store = stores.get(name)
+        if store is not None and record.designs[name]["status"] == "analysed" and store.has_group("requirements"):
+            answered[name] = store.open("requirements").load()
+    reqs = list(dict.fromkeys(str(r) for ds in answered.values() for r in ds["requirement"].values))
+    C, R = len(names), len(reqs)
+    out = {"requirement_verdict": np.full((C, R), "", dtype=object),
+           "requirement_margin_lower": np.full((C, R), np.nan), "requirement_margin_upper": np.full((C, R), np.nan),
+           "counterexample_p": np.full((C, R, n_p), np.nan)}
+    for c, name in enumerate(names):
+        ds = answered.get(name)
+        for r, req in enumerate(reqs):
+            if ds is None or req not in ds["requirement"].values:
+                continue
+            one = ds.sel(requirement=req)
+            out["requirement_verdict"][c, r] = str(one["verdict"].values)
+            out["requirement_margin_lower"][c, r] = float(one["margin_lower"])
+            out["requirement_margin_upper"][c, r] = float(one["margin_upper"])
+            out["counterexample_p"][c, r] = one["counterexample_p"].values
+    return out, xr.DataArray(np.array(reqs, dtype=object), dims="requirement",
+                             attrs={"long_name": "requirement answered by the designs (its name)"})
 
 
 def metric_values(pool: Pool, description, bounds: dict[str, np.ndarray], reference: dict[str, np.ndarray]
                   ) -> np.ndarray:
-    """(C, M): every metric of the pool from bounds {"x_lower": (C, T, n_x), ...} about the references."""
+    """(C, M): every metric of the pool from bounds {"x_lower": (C, T, n_x), ...} about the references: a
+    worst-case deviation, or a requirement's shortfall −ρ̲ (:class:`~workflow.design.pool.Metric`)."""
+    from sts_core.requirements import bounds_margin
+
     comp = description.components
+    requirements = {r.name: r for r in pool.shared.requirements}
+    stack = lambda fmt: np.concatenate([bounds[fmt.format(s)] if fmt.format(s) in bounds else reference[fmt.format(s)]  # noqa: E731
+                                        for s, _ in SYMBOLS], axis=-1)
     out = []
     for m in pool.metrics:
+        if m.requirement:
+            lower, upper, ref = stack("{}_lower"), stack("{}_upper"), stack("{}_hat")
+            req = requirements[m.requirement]
+            out.append(np.array([-bounds_margin(req, lower[c], upper[c], ref[c], description.t_eval)[0]
+                                 if np.all(np.isfinite(lower[c][:, req.index])) else np.nan for c in range(len(lower))]))
+            continue
         idx = [comp[m.variable].names.index(c) for c in m.components]
         out.append(ranking.worst_case_deviation(bounds[f"{m.variable}_lower"][..., idx],
                                                 bounds[f"{m.variable}_upper"][..., idx],
@@ -323,12 +365,14 @@ def normaliser_used(pool: Pool, names: list[str], values: np.ndarray) -> str:
 
 
 def _normaliser(pool: Pool, names: list[str], values: np.ndarray) -> np.ndarray:
+    """What each metric is divided by: the baseline's (or the best design's) value; for a requirement's
+    shortfall, which may be negative, its magnitude (1 where it is 0), so that lower stays more robust."""
     how = normaliser_used(pool, names, values)
     if how == "none":
         return np.ones(values.shape[1])
-    if how == "best":
-        return np.fmin.reduce(values, axis=0)
-    return values[names.index(pool.baseline)]
+    by = np.fmin.reduce(values, axis=0) if how == "best" else values[names.index(pool.baseline)]
+    margin = np.array([bool(m.requirement) for m in pool.metrics])
+    return np.where(margin, np.where(np.abs(by) > 0, np.abs(by), 1.0), by)
 
 
 def scores(pool: Pool, names: list[str], bounds: dict) -> dict[str, Any]:

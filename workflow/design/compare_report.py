@@ -38,7 +38,22 @@ def _design_claims(root: Path, key: str) -> list[dict[str, Any]]:
     final = "falsified" if (path / "falsified" / "zarr.json").exists() else "bounds"
     groups[final] = _open(path, final)
     confirmed = json.loads(groups[final].attrs["record"])["converged"] if final == "falsified" else None
-    return [r for r in claims_rows(config.description.claims, groups, confirmed=confirmed) if r.get("decides", True)]
+    return claims_rows(config.description.claims, groups, confirmed=confirmed)
+
+
+def _requirements(rk: xr.Dataset, c: int) -> dict[str, dict[str, Any]]:
+    """Design ``c``'s verdict, margins and counterexample (parameter → value, or None) on each requirement."""
+    params = [str(p) for p in rk["param"].values] if "param" in rk.coords else []
+    out = {}
+    for r, name in enumerate(str(n) for n in rk["requirement"].values):
+        verdict = str(rk["requirement_verdict"].values[c, r])
+        if not verdict:
+            continue
+        cex = rk["counterexample_p"].values[c, r]
+        out[name] = {"verdict": verdict, "margin_lower": float(rk["requirement_margin_lower"].values[c, r]),
+                     "margin_upper": float(rk["requirement_margin_upper"].values[c, r]),
+                     "counterexample": dict(zip(params, cex.tolist())) if np.all(np.isfinite(cex)) else None}
+    return out
 
 
 def comparison_summary(store: str | Path) -> dict[str, Any]:
@@ -59,6 +74,7 @@ def comparison_summary(store: str | Path) -> dict[str, Any]:
                "mc_metrics": {m["name"]: float(v) for m, v in zip(metrics, rk["mc_metric"].values[c])},
                "group_scores": {str(g): float(v) for g, v in zip(rk["metric_group"].values, rk["group_score"].values[c])}}
         row["claims"] = _design_claims(root, row["key"]) if ok[c] else []
+        row["requirements"] = _requirements(rk, c) if "requirement" in rk.dims else {}
         rows.append(row)
     rows.sort(key=lambda r: (r["rank"] == 0, r["rank"], r["design"]))
     with np.errstate(divide="ignore", invalid="ignore"):
@@ -70,7 +86,16 @@ def comparison_summary(store: str | Path) -> dict[str, Any]:
         if ok[c] and abs(r - m) >= DISAGREE_RANKS:
             disagree.append({"design": name, "rank": r, "mc_rank": m, "oa_over_mc": float(ratio[c]),
                              "median_oa_over_mc": median_ratio})
+    units = {}
+    for r in rows:  # each requirement's unit, from a design that answered it
+        if r["requirements"]:
+            path = root / "designs" / r["key"] / "requirements" / "zarr.json"
+            if path.exists():
+                specs = json.loads(xr.open_zarr(root / "designs" / r["key"], group="requirements",
+                                                consolidated=False).attrs["requirements"])
+                units.update({q["name"]: q["unit"] for q in specs if q["name"] not in units})
     return {"designs": rows, "metrics": metrics, "baseline": rk.attrs["baseline"], "combine": rk.attrs["combine"],
+            "requirement_units": units,
             "normalise": rk.attrs["normalise"], "normalise_asked": rk.attrs.get("normalise_asked"),
             "spearman": json.loads(rk.attrs["spearman"]),
             "disagreements": disagree,
@@ -80,7 +105,10 @@ def comparison_summary(store: str | Path) -> dict[str, Any]:
             "record": json.loads(bounds.attrs["record"])}
 
 
-def _display(metric: dict, description) -> tuple[float, str]:
+def _display(metric: dict, description, units: dict[str, str]) -> tuple[float, str]:
+    """(scale, unit) a metric is shown in: its first component's display unit, or its requirement's unit."""
+    if metric.get("requirement"):
+        return 1.0, units.get(metric["requirement"], "")
     comp = description.components[metric["variable"]]
     return comp.display(comp.names.index(metric["components"][0]))
 
@@ -126,6 +154,11 @@ def comparison_markdown(summary: dict[str, Any], description) -> str:
                      + ", ".join(unchecked) + ".")
     if not unconfirmed and not unchecked:
         lines.append("Every analysed design's final bounds contain every known trajectory.")
+    violating = [f"{r['design']} ({', '.join(n for n, q in r['requirements'].items() if q['verdict'] == 'violated')})"
+                 for r in ok if any(q["verdict"] == "violated" for q in r["requirements"].values())]
+    if violating:
+        lines.append("**Designs that violate a requirement** (a simulated trajectory does; the counterexamples "
+                     "below): " + "; ".join(violating) + ".")
     if ok:
         best = ok[0]
         lines.append(f"Most robust by the over-approximation: **{best['design']}** (score {best['score']:.4g}; "
@@ -136,15 +169,17 @@ def comparison_markdown(summary: dict[str, Any], description) -> str:
               f"Score: the {'weighted mean' if summary['combine'] == 'sum' else 'weighted max'} of the metrics, "
               f"{_scale_text(summary)}. Metrics: worst-case deviation from the reference, read off the final bounds.", ""]
     heads = []
+    units = summary.get("requirement_units", {})
     for m in summary["metrics"]:
-        _, unit = _display(m, description)
-        heads.append(f"{m['name']} [{unit}]")
+        _, unit = _display(m, description, units)
+        heads.append(f"{m['name']} [{unit}]" if not m.get("requirement") else f"{m['name']}: shortfall of "
+                     f"{m['requirement']!r} [{unit}]")
     lines.append("| rank | design | score | " + " | ".join(heads) + " | MC rank | confirmed | ε | Pareto |")
     lines.append("|---" * (7 + len(heads)) + "|")
     for r in rows:
         vals = []
         for m in summary["metrics"]:
-            scale, _ = _display(m, description)
+            scale, _ = _display(m, description, units)
             vals.append(_fmt(r["metrics"][m["name"]] * scale))
         lines.append(f"| {r['rank'] or '—'} | {r['design']} | {_fmt(r['score'])} | " + " | ".join(vals)
                      + f" | {r['mc_rank'] or '—'} | "
@@ -172,6 +207,26 @@ def comparison_markdown(summary: dict[str, Any], description) -> str:
                   "Spearman ρ of the ranking from the first N samples of P_b with the ranking from all of them (sampled "
                   "over-approximations, before the refinement):", "", "| N | ρ |", "|---|---|"]
         lines += [f"| {n} | {_fmt(r, 4)} |" for n, r in zip(conv["n_samples"], conv["rank_correlation"])]
+    reqs = list(dict.fromkeys(n for r in ok for n in r["requirements"]))
+    if reqs:
+        lines += ["", "## Requirements per design", "",
+                  "Each design's verdict on each requirement (holds: its final bounds satisfy it; violated: a simulated "
+                  "trajectory does not; undecided: neither) and the margins from its bounds and from its trajectories, "
+                  "in the requirement's unit.", "",
+                  "| design | " + " | ".join(f"{n} [{units.get(n, '')}]" for n in reqs) + " |",
+                  "|---" * (1 + len(reqs)) + "|"]
+        for r in ok:
+            cells = []
+            for n in reqs:
+                q = r["requirements"].get(n)
+                cells.append("—" if q is None else f"**{q['verdict']}** ({_fmt(q['margin_lower'], 3)} / "
+                             f"{_fmt(q['margin_upper'], 3)})")
+            lines.append(f"| {r['design']} | " + " | ".join(cells) + " |")
+        cex = [(r["design"], n, q["counterexample"]) for r in ok for n, q in r["requirements"].items()
+               if q["counterexample"]]
+        if cex:
+            lines += ["", "Counterexamples (the parameters of a simulated trajectory that violates the requirement):", ""]
+            lines += [f"- **{d}**, {n!r}: " + ", ".join(f"{k} = {v:.4g}" for k, v in p.items()) for d, n, p in cex]
     claims = [c["claim"] for c in ok[0]["claims"]] if ok else []
     if claims:
         lines += ["", "## Headline claims per design", "",
@@ -213,6 +268,8 @@ def comparison_report(store: str | Path, out_dir: Path) -> list[Path]:
         bounds = _open(root, "bounds")
         wanted: dict[str, list[str]] = {}
         for m in summary["metrics"]:
+            if m.get("requirement"):
+                continue
             wanted.setdefault(m["variable"], [])
             wanted[m["variable"]] += [c for c in m["components"] if c not in wanted[m["variable"]]]
         for sym, comps in wanted.items():

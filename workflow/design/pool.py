@@ -27,7 +27,7 @@ from ..config import ConfigError, RunConfig, plugin_for, read_toml_file
 POOL_FILE = "data/pool.toml"
 TOP_KEYS = ("compare", "run", "design", "generate", "metric")
 COMPARE_KEYS = {"baseline": str, "combine": str, "normalise": str, "parallel_designs": int}
-METRIC_KEYS = ("name", "variable", "components", "at", "reduce", "weight", "group")
+METRIC_KEYS = ("name", "variable", "components", "at", "reduce", "weight", "group", "requirement")
 VARIABLES = {"x": "states", "y": "outputs", "u": "inputs"}
 
 
@@ -37,19 +37,23 @@ class PoolError(ConfigError):
 
 @dataclass(frozen=True)
 class Metric:
-    """A worst-case deviation from the reference (:func:`sts_core.ranking.worst_case_deviation`)."""
+    """A worst-case deviation from the reference (:func:`sts_core.ranking.worst_case_deviation`), or, with
+    ``requirement``, how far the bounds fall short of that requirement: −ρ̲, the negated margin of the bounds
+    (:func:`sts_core.requirements.bounds_margin`; negative where it holds with room), normalised by the
+    magnitude of the normaliser's."""
 
     name: str
-    variable: str  # x, y or u
+    variable: str  # x, y or u ("" for a requirement's margin)
     components: tuple[str, ...]
     at: str = "horizon"  # "tf" or "horizon"
     reduce: str = "max"  # over the components: "max" or "norm"
     weight: float = 1.0
     group: str = ""  # the trade-off plot's axes are the first two groups
+    requirement: str = ""  # the name of one of the run's requirements
 
     def to_dict(self) -> dict[str, Any]:
         return {"name": self.name, "variable": self.variable, "components": list(self.components), "at": self.at,
-                "reduce": self.reduce, "weight": self.weight, "group": self.group}
+                "reduce": self.reduce, "weight": self.weight, "group": self.group, "requirement": self.requirement}
 
 
 @dataclass(frozen=True, eq=False)
@@ -109,42 +113,62 @@ def _read_toml(path: str | Path | None) -> tuple[dict, str, Path | None]:
     return read_toml_file(path, "pool", PoolError), str(path), path.parent
 
 
-def _metrics(where: str, raw: Any, description) -> tuple[Metric, ...]:
+def _metrics(where: str, raw: Any, description, requirements: tuple = ()) -> tuple[Metric, ...]:
     if not isinstance(raw, list) or not raw:
         raise PoolError(f"{where}: metric: expected at least one [[metric]] table")
-    out, seen = [], set()
+    out, seen, errors = [], set(), []
     for k, m in enumerate(raw, start=1):
         at = f"{where}: metric {k}"
         if not isinstance(m, dict):
-            raise PoolError(f"{at}: expected a table, got {m!r}")
-        unknown = sorted(set(m) - set(METRIC_KEYS))
-        if unknown:
-            raise PoolError(f"{at}: key {unknown[0]!r}: unknown (known: {', '.join(METRIC_KEYS)})")
-        for key in ("name", "variable", "components"):
-            if key not in m:
-                raise PoolError(f"{at}: key {key!r}: missing")
-        name = m["name"]
+            errors.append(f"{at}: expected a table, got {m!r}")
+            continue
+        name = m.get("name")
+        if isinstance(name, str) and name:
+            at = f"{at} ({name!r})"
+        bad = []
+        for key in sorted(set(m) - set(METRIC_KEYS)):
+            bad.append(f"{at}: key {key!r}: unknown (known: {', '.join(METRIC_KEYS)})")
         if not isinstance(name, str) or not name or name in seen:
-            raise PoolError(f"{at}: key 'name': expected a distinct non-empty string, got {name!r}")
+            bad.append(f"{at}: key 'name': expected a distinct non-empty string, got {name!r}")
         seen.add(name)
-        at = f"{where}: metric {k} ({name!r})"
-        if not isinstance(m["variable"], str) or m["variable"] not in VARIABLES:
-            raise PoolError(f"{at}: key 'variable': expected one of x, y, u, got {m['variable']!r}")
-        known = getattr(description, VARIABLES[m["variable"]]).names
-        comps = m["components"]
-        if not isinstance(comps, list) or not comps or any(c not in known for c in comps):
-            raise PoolError(f"{at}: key 'components': expected names among {', '.join(known)}, got {comps!r}")
-        if m.get("at", "horizon") not in ("tf", "horizon"):
-            raise PoolError(f"{at}: key 'at': expected \"tf\" or \"horizon\", got {m['at']!r}")
-        if m.get("reduce", "max") not in ("max", "norm"):
-            raise PoolError(f"{at}: key 'reduce': expected \"max\" or \"norm\", got {m['reduce']!r}")
+        requirement = m.get("requirement", "")
+        names = [r.name for r in requirements]
+        if requirement:
+            if not isinstance(requirement, str) or requirement not in names:
+                bad.append(f"{at}: key 'requirement': expected the name of one of the run's requirements "
+                           f"({', '.join(map(repr, names)) or 'it has none'}), got {requirement!r}")
+            for key in ("variable", "components", "at", "reduce"):
+                if key in m:
+                    bad.append(f"{at}: key {key!r}: a requirement's margin is read as the requirement says; give "
+                               "variable and components, or requirement")
+        else:
+            for key in ("variable", "components"):
+                if key not in m:
+                    bad.append(f"{at}: key {key!r}: missing (or give requirement, the name of one of the run's "
+                               "requirements)")
+            if "variable" in m and (not isinstance(m["variable"], str) or m["variable"] not in VARIABLES):
+                bad.append(f"{at}: key 'variable': expected one of x, y, u, got {m['variable']!r}")
+            elif "variable" in m and "components" in m:
+                known = getattr(description, VARIABLES[m["variable"]]).names
+                comps = m["components"]
+                if not isinstance(comps, list) or not comps or any(c not in known for c in comps):
+                    bad.append(f"{at}: key 'components': expected names among {', '.join(known)}, got {comps!r}")
+            if m.get("at", "horizon") not in ("tf", "horizon"):
+                bad.append(f"{at}: key 'at': expected \"tf\" or \"horizon\", got {m['at']!r}")
+            if m.get("reduce", "max") not in ("max", "norm"):
+                bad.append(f"{at}: key 'reduce': expected \"max\" or \"norm\", got {m['reduce']!r}")
         w = m.get("weight", 1.0)
         if isinstance(w, bool) or not isinstance(w, (int, float)) or not w >= 0:
-            raise PoolError(f"{at}: key 'weight': expected a non-negative number, got {w!r}")
+            bad.append(f"{at}: key 'weight': expected a non-negative number, got {w!r}")
         if not isinstance(m.get("group", ""), str):
-            raise PoolError(f"{at}: key 'group': expected a string, got {m['group']!r}")
-        out.append(Metric(name, m["variable"], tuple(comps), m.get("at", "horizon"), m.get("reduce", "max"),
-                          float(w), m.get("group", "")))
+            bad.append(f"{at}: key 'group': expected a string, got {m['group']!r}")
+        if bad:
+            errors += bad
+            continue
+        out.append(Metric(name, m.get("variable", ""), tuple(m.get("components", ())), m.get("at", "horizon"),
+                          m.get("reduce", "max"), float(w), m.get("group", ""), requirement))
+    if errors:
+        raise PoolError("\n".join(errors))
     if sum(m.weight for m in out) <= 0:
         raise PoolError(f"{where}: metric: the weights sum to 0; give at least one positive weight")
     return tuple(out)
@@ -262,7 +286,7 @@ def pool_from_tables(raw: dict, where: str, folder: Path | None = None, base: Ru
     # no [[metric]]: the shipped pool's (the STS system's tracking and shoulder loads)
     try:
         metrics = _metrics(where if "metric" in raw else "the default pool", raw["metric"] if "metric" in raw else
-                           _read_toml(None)[0]["metric"], shared.description)
+                           _read_toml(None)[0]["metric"], shared.description, shared.requirements)
     except PoolError as exc:
         errors.append(str(exc))
 

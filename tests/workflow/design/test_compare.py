@@ -464,7 +464,8 @@ def test_diverging_trajectories_and_an_unchecked_design_are_reported_as_such(tmp
     assert md[2] == "**1 of 2 designs analysed**; **failed: diverges** (reasons below)."
     assert md[3] == ("**Bounds not checked** (the refinement is off, so no search for trajectories leaving them) for: "
                      "paper.")
-    assert "the metrics in their own units, not normalised" in md[4]
+    assert md[4].startswith("**Designs that violate a requirement**") and "paper (theta1 upright at tf)" in md[4]
+    assert "the metrics in their own units, not normalised" in md[5]
     rk = xr.open_zarr(tmp_path / "s.zarr", group="ranking", consolidated=False)
     assert list(rk.confirmed.values) == [-1, -1] and list(rk["rank"].values) == [1, 0]
 
@@ -480,3 +481,52 @@ def test_a_pool_of_which_nothing_can_be_analysed_exits_5(tmp_path):
                                                                     "analysed.**")
     status = json.loads(sts_reach("status", "--store", str(tmp_path / "s.zarr"), check=False).stdout)
     assert status["complete"] is False and status["ranking"]["failed_designs"] == ["riccati fails"]
+
+
+def test_a_requirements_margin_ranks_and_a_violating_design_is_marked_with_its_counterexample(compared, tmp_path):
+    """A [[metric]] naming a requirement ranks by its shortfall −ρ̲ from each design's final bounds, divided by the
+    magnitude of the baseline's; the ranking marks each design's verdict and counterexample as its own
+    requirements group states them, and the report lists them."""
+    from sts_core.requirements import bounds_margin
+    from workflow.design.compare_report import comparison_report
+
+    folder, _, store, _ = compared
+    shutil.copytree(store, tmp_path / "r.zarr")
+    extra = ('\n[[metric]]\nname = "upright"\nrequirement = "theta1 within 0.5 deg of the reference at tf"\n'
+             'group = "loads"\n')
+    pool = load_pool(write_pool(tmp_path, extra, DESIGNS))
+    run_comparison(pool, tmp_path / "r.zarr", SerialExecutor(), log=lambda m: None)
+    rk = xr.open_zarr(tmp_path / "r.zarr", group="ranking", consolidated=False).load()
+    req = next(r for r in pool.shared.requirements if r.name == "theta1 within 0.5 deg of the reference at tf")
+    shortfall = []
+    for d in pool.designs:
+        path = tmp_path / "r.zarr" / "designs" / d.key
+        f = xr.open_zarr(path, group="falsified", consolidated=False).load()
+        ref = xr.open_zarr(path, group="reference", consolidated=False).load()
+        stack = lambda ds, fmt: np.concatenate([ds[fmt.format(s)].values for s in "xyu"], axis=1)  # noqa: E731
+        t = ref.time.values
+        shortfall.append(-bounds_margin(req, stack(f, "{}_lower"), stack(f, "{}_upper"), stack(ref, "{}_hat"), t)[0])
+        own = xr.open_zarr(path, group="requirements", consolidated=False).load()
+        for name in own.requirement.values:
+            mine = rk.sel(controller=d.name, requirement=name)
+            assert str(mine.requirement_verdict.values) == str(own.verdict.sel(requirement=name).values)
+            np.testing.assert_array_equal(mine.counterexample_p.values, own.counterexample_p.sel(requirement=name).values)
+    np.testing.assert_allclose(rk.oa_metric.sel(metric="upright").values, shortfall, rtol=1e-12)
+    np.testing.assert_allclose(rk.oa_normalised.sel(metric="upright").values,
+                               np.array(shortfall) / abs(shortfall[0]), rtol=1e-12)
+    assert "violated" in rk.requirement_verdict.values  # θ1 is not upright at 0.5 s
+    comparison_report(tmp_path / "r.zarr", tmp_path / "report")
+    md = (tmp_path / "report" / "summary.md").read_text()
+    assert "**Designs that violate a requirement**" in md and "## Requirements per design" in md
+    assert "shortfall of 'theta1 within 0.5 deg of the reference at tf'" in md
+
+
+def test_a_metric_naming_no_requirement_of_the_run_is_refused(tmp_path):
+    bad = '\n[[metric]]\nname = "nope"\nrequirement = "no such"\n\n[[metric]]\nname = "both"\nrequirement = "x"\nvariable = "x"\n'
+    with pytest.raises(PoolError) as err:
+        load_pool(write_pool(tmp_path, bad, DESIGNS))
+    lines = str(err.value).splitlines()
+    assert any("metric 4 ('nope'): key 'requirement': expected the name of one of the run's requirements" in l
+               for l in lines)
+    assert any("metric 5 ('both'): key 'variable': a requirement's margin is read as the requirement says" in l
+               for l in lines)
