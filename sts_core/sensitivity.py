@@ -2,10 +2,11 @@
 
     ẋ = φ(t,x,p),  Ṡ = ∂φ/∂x S + ∂φ/∂p,  x(t0) = x0,  S(t0) = 0,
 
-for a whole batch of parameter vectors at once, with an explicit Runge–Kutta pair (DOP853 by
-default, Dormand–Prince 5(4) as an option; :mod:`sts_core.tableaux`), one step size shared by the
-batch (the error of the worst sample decides, so every sample meets the tolerance), and steps that
-land exactly on the output times.
+for a batch of parameter vectors, with an explicit Runge–Kutta pair (DOP853 by default,
+Dormand–Prince 5(4) as an option; :mod:`sts_core.tableaux`), steps that land exactly on the output
+times, and **per-sample step control**: each sample takes its own steps, its error alone deciding them,
+so that its cost is its own and its trajectory a function of its parameters (and the tolerances) alone,
+whichever batch, chunk, worker or thread integrates it.
 
 Stiffness: the STS closed loop has eigenvalues of 175–430 1/s over most of the horizon and about
 1.3e5 1/s in the last millisecond (the terminal layer of the LQR gain). An explicit method is
@@ -18,10 +19,10 @@ has collapsed) is frozen and recorded in ``status``; the others go on (diffrax's
 
 A system that gives its batch right-hand sides as C callbacks (``compiled_stages``, see
 :data:`STAGE_RHS`) has every stage of a step, the new state and the error norms computed in one
-compiled call, threaded over blocks of samples; with its schedule as a C callback too
-(``compiled_schedule``, :data:`SCHEDULE`) the step-size control of a one-thread integration (a task
-on a worker) runs compiled as well, and nothing of the integration is left in Python. The operations
-and their order are those of the stage-by-stage step, so the results are the same bits.
+compiled call; with its schedule as a C callback too (``compiled_schedule``, :data:`SCHEDULE`) each
+sample's whole integration runs compiled (threaded over the samples of a large batch), and nothing of
+it is left in Python. The operations and their order are those of the stage-by-stage step, so the
+results are the same bits.
 """
 
 from __future__ import annotations
@@ -50,47 +51,43 @@ class Status(IntEnum):
 
 @njit(cache=True)
 def _stage_state_rows(lo, hi, Y, K, coeffs, n_stages, h, out):
-    """out[r] = Y[r] + h Σ_{j<n_stages} coeffs[j] K[j, r] for lo <= r < hi, each entry summed in the order of j;
-    K is (stages, n, width). The rows lo..hi of C-contiguous arrays are one flat run per stage, a loop that
-    vectorises (per row, the loop over a short row did not)."""
-    o = out[lo:hi].reshape(-1)
-    for q in range(o.shape[0]):
-        o[q] = 0.0
+    """out[r] = Y[r] + h Σ_{j<n_stages} coeffs[j] K[j, r] for lo <= r < hi, each entry summed in the order of j
+    (from 0, the zero weights skipped, Y last); K is (stages, n, width). A stage at a time over the rows' entries:
+    the inner loop runs along a row, and vectorises."""
+    width = Y.shape[1]
+    for r in range(lo, hi):
+        for c in range(width):
+            out[r, c] = 0.0
     for j in range(n_stages):
         w = h * coeffs[j]
         if w != 0.0:
-            k = K[j, lo:hi].reshape(-1)
-            for q in range(o.shape[0]):
-                o[q] += w * k[q]
-    y = Y[lo:hi].reshape(-1)
-    for q in range(o.shape[0]):
-        o[q] += y[q]
+            for r in range(lo, hi):
+                for c in range(width):
+                    out[r, c] += w * K[j, r, c]
+    for r in range(lo, hi):
+        for c in range(width):
+            out[r, c] += Y[r, c]
 
 
 @njit(cache=True)
 def _error_norm_rows(lo, hi, Y, Y_new, K, e5, e3, use_e3, h, rtol, atol, n_c, out):
     """Error norm of samples lo..hi-1 (RMS over their first n_c components, scaled by atol + rtol max(|Y|,
-    |Y_new|)); DOP853's combined 5th/3rd-order estimate when use_e3; inf where non-finite. The estimates
-    err5, err3 summed stage by stage over the rows (each entry in the order of the stages)."""
-    m = hi - lo
-    err5 = np.zeros((m, n_c))
-    err3 = np.zeros((m, n_c))
-    for j in range(K.shape[0]):
-        for r in range(m):
-            for c in range(n_c):
-                err5[r, c] += e5[j] * K[j, lo + r, c]
-        if use_e3:
-            for r in range(m):
-                for c in range(n_c):
-                    err3[r, c] += e3[j] * K[j, lo + r, c]
-    for r in range(m):
-        i = lo + r
+    |Y_new|)); DOP853's combined 5th/3rd-order estimate when use_e3; inf where non-finite. Each component's
+    estimates err5, err3 summed over the stages in their order."""
+    for i in range(lo, hi):
         s5 = 0.0
         s3 = 0.0
         for c in range(n_c):
+            err5 = 0.0
+            err3 = 0.0
+            for j in range(K.shape[0]):
+                err5 += e5[j] * K[j, i, c]
+            if use_e3:
+                for j in range(K.shape[0]):
+                    err3 += e3[j] * K[j, i, c]
             scale = atol + rtol * max(abs(Y[i, c]), abs(Y_new[i, c]))
-            s5 += (err5[r, c] / scale) ** 2
-            s3 += (err3[r, c] / scale) ** 2
+            s5 += (err5 / scale) ** 2
+            s3 += (err3 / scale) ** 2
         if use_e3:
             denom = s5 + 0.01 * s3
             norm = abs(h) * s5 / np.sqrt(denom * n_c) if denom > 0 else 0.0
@@ -99,36 +96,19 @@ def _error_norm_rows(lo, hi, Y, Y_new, K, e5, e3, use_e3, h, rtol, atol, n_c, ou
         out[i] = norm if np.isfinite(norm) else np.inf
 
 
-# Batch loops as separate functions, threaded and serial (see sts_core.systems.sts.kernels for why), the
-# threaded ones over blocks of STAGE_BLOCK rows. Below this batch size the serial ones run: numba's OpenMP
-# workers spin-wait on a loaded machine.
-PARALLEL_MIN_BATCH = 64
-STAGE_BLOCK = 16  # samples per block of the threaded loops
-
-
-@njit(parallel=True, cache=True)
-def _stage_state_parallel(Y, K, coeffs, n_stages, h, out):
-    n = Y.shape[0]
-    for j in prange((n + STAGE_BLOCK - 1) // STAGE_BLOCK):
-        _stage_state_rows(j * STAGE_BLOCK, min(n, (j + 1) * STAGE_BLOCK), Y, K, coeffs, n_stages, h, out)
-
-
 @njit(cache=True)
-def _stage_state_serial(Y, K, coeffs, n_stages, h, out):
+def _stage_state(Y, K, coeffs, n_stages, h, out):
     _stage_state_rows(0, Y.shape[0], Y, K, coeffs, n_stages, h, out)
 
 
-@njit(parallel=True, cache=True)
-def _error_norms_parallel(Y, Y_new, K, e5, e3, use_e3, h, rtol, atol, n_c, out):
-    n = Y.shape[0]
-    for j in prange((n + STAGE_BLOCK - 1) // STAGE_BLOCK):
-        _error_norm_rows(j * STAGE_BLOCK, min(n, (j + 1) * STAGE_BLOCK), Y, Y_new, K, e5, e3, use_e3, h, rtol, atol,
-                         n_c, out)
-
-
 @njit(cache=True)
-def _error_norms_serial(Y, Y_new, K, e5, e3, use_e3, h, rtol, atol, n_c, out):
+def _error_norms(Y, Y_new, K, e5, e3, use_e3, h, rtol, atol, n_c, out):
     _error_norm_rows(0, Y.shape[0], Y, Y_new, K, e5, e3, use_e3, h, rtol, atol, n_c, out)
+
+
+# Below this batch size the samples of a compiled integration run on one thread: numba's OpenMP workers
+# spin-wait on a loaded machine.
+PARALLEL_MIN_BATCH = 64
 
 
 # A system may give its batch right-hand sides as C callbacks, ``system.compiled_stages = (rhs,
@@ -137,7 +117,8 @@ def _error_norms_serial(Y, Y_new, K, e5, e3, use_e3, h, rtol, atol, n_c, out):
 # (n, width); all C-contiguous). Then all the stages of a step, the new state and the error norms are
 # one compiled call: the operations of the Python step below, in the same order (the same bits). The
 # schedule rows come from ``system.stage_schedule(times)`` when it has one (compiled too), else from
-# ``system.schedule`` stacked.
+# ``system.schedule`` stacked. (The step loop integrates one sample at a time; it keeps the batch form
+# of its arrays, the active set, for the samples' order of a stage-by-stage system.)
 STAGE_RHS = types.void(types.int64, types.CPointer(types.float64), types.CPointer(types.float64),
                        types.CPointer(types.float64), types.CPointer(types.float64))
 
@@ -159,14 +140,6 @@ def _attempt_block(lo, hi, rhs, Y, K, P, table, a, b, n_s, h, e5, e3, use_e3, rt
     _error_norm_rows(lo, hi, Y, Y_new, K, e5, e3, use_e3, h, rtol, atol, n_c, err)
 
 
-@njit(parallel=True, cache=True)
-def _attempt_parallel(rhs, Y, K, P, table, a, b, n_s, h, e5, e3, use_e3, rtol, atol, n_c, first, Yi, Y_new, err):
-    n = Y.shape[0]
-    for j in prange((n + STAGE_BLOCK - 1) // STAGE_BLOCK):
-        _attempt_block(j * STAGE_BLOCK, min(n, (j + 1) * STAGE_BLOCK), rhs, Y, K, P, table, a, b, n_s, h, e5, e3,
-                       use_e3, rtol, atol, n_c, first, Yi, Y_new, err)
-
-
 @njit(cache=True)
 def _attempt_serial(rhs, Y, K, P, table, a, b, n_s, h, e5, e3, use_e3, rtol, atol, n_c, first, Yi, Y_new, err):
     _attempt_block(0, Y.shape[0], rhs, Y, K, P, table, a, b, n_s, h, e5, e3, use_e3, rtol, atol, n_c, first, Yi,
@@ -176,118 +149,108 @@ def _attempt_serial(rhs, Y, K, P, table, a, b, n_s, h, e5, e3, use_e3, rtol, ato
 # A system that also gives its schedule as a C callback, ``system.compiled_schedule = (schedule, data,
 # row_width)``: ``schedule`` a numba ``cfunc`` of SCHEDULE (number of times; the times; ``data``, the
 # system's tables packed as one float64 array; the output rows (n, row_width)), the rows those of
-# ``stage_schedule``, has its whole integration run compiled (:func:`_integrate_compiled`): the loop below,
-# step for step, without ~70 µs of Python per step (a 50-sample chunk takes ~800 steps).
+# ``stage_schedule``, has its whole integration run compiled (:func:`_step_samples`): the Python loop,
+# step for step, without ~70 µs of Python per step (a sample takes ~800 steps).
 SCHEDULE = types.void(types.int64, types.CPointer(types.float64), types.CPointer(types.float64),
                       types.CPointer(types.float64))
 
 
 @njit(cache=True)
-def _integrate_compiled(rhs, schedule, sched_data, row_width, Ya, pa, t_eval, a, b, stage_times, e5, e3, use_e3, n_s,
-                        exponent, rtol, atol, n_c, h, h_min, max_steps, out, status):
-    """The step loop of :func:`integrate` for compiled stages and schedule, one thread: the same operations
-    in the same order (the same bits). ``Ya`` (n, width) the initial states, ``out`` (n, T, width) with its
-    first time filled, ``status`` (n,) all SUCCESS; returns (n_steps, n_rejected, n_rhs). (A threaded
-    batch keeps the Python loop around the threaded step: a second compiled loop would double the compile
-    time of a first run for a per-step cost that large batches do not notice.)"""
-    n, width = Ya.shape
-    active = np.arange(n)
-    Ka = np.empty((n_s + 1, n, width))
-    Yi = np.empty((n, width))
-    Y_new = np.empty((n, width))
-    err = np.empty(n)
+def _step_samples(lo, hi, rhs, schedule, sched_data, row_width, Y0, P, t_eval, a, b, stage_times, e5, e3, use_e3,
+                  n_s, exponent, rtol, atol, n_c, h0, h_min, max_steps, out, status, counts):
+    """Samples lo..hi−1, each with its own step size: the step loop of the Python path (:func:`_integrate_python`)
+    for one sample, the same operations in the same order (the same bits), run for the samples of the block in
+    turn, always the one whose time is earliest, so that they move through the schedule's table together (its
+    rows stay in the cache, as they did when a chunk stepped in lockstep). ``Y0`` (n, width) the initial states,
+    ``out`` (n, T, width) with its first time filled, ``status`` (n,) all SUCCESS; ``counts`` (n, 3) each
+    sample's steps, rejected steps and right-hand sides."""
+    m, width = hi - lo, Y0.shape[1]
+    Y = Y0[lo:hi].copy()
+    K0 = np.empty((m, width))  # each sample's f at its current point (first same as last: FSAL)
+    K = np.empty((n_s + 1, 1, width))
+    Yi = np.empty((1, width))
+    Y_new = np.empty((1, width))
     flat = np.empty((n_s + 1, row_width))
     times = np.empty(n_s + 1)
-    t = t_eval[0]
-    n_steps = n_rejected = n_rhs = 0
-    have_k1 = False
-    i_next = 1
+    t = np.full(m, t_eval[0])
+    h = np.full(m, h0)
+    have_k1 = np.zeros(m, dtype=np.bool_)
+    i_next = np.ones(m, dtype=np.int64)
+    done = np.zeros(m, dtype=np.bool_)
     T = t_eval.shape[0]
-    while i_next < T and active.shape[0] > 0:
-        if n_steps + n_rejected >= max_steps:
-            for r in range(active.shape[0]):
-                status[active[r]] = 3  # Status.MAX_STEPS
-            break
-        t_next = t_eval[i_next]
-        landing = t + h >= t_next - 1e-12 * max(1.0, abs(t_next))
-        h_step = t_next - t if landing else h
-        for k in range(n_s + 1):
-            times[k] = t + stage_times[k] * h_step
-        schedule(n_s + 1, times.ctypes, sched_data.ctypes, flat.ctypes)
-        _attempt_serial(rhs, Ya, Ka, pa, flat, a, b, n_s, h_step, e5, e3, use_e3, rtol, atol, n_c, not have_k1, Yi,
-                        Y_new, err)
-        n_rhs += n_s + (0 if have_k1 else 1)
-        have_k1 = True
-        m = active.shape[0]
-        keep = np.empty(m, dtype=np.bool_)
-        all_kept = True
-        any_kept = False
-        worst = -np.inf
-        for r in range(m):
-            ok = np.isfinite(err[r])
-            if ok:
-                for c in range(width):
-                    if not np.isfinite(Ka[n_s, r, c]):
-                        ok = False
-                        break
-            keep[r] = ok
-            if ok:
-                any_kept = True
-                if err[r] > worst:
-                    worst = err[r]
-            else:
-                all_kept = False
-        if not any_kept:
-            worst = 0.0
-        if not all_kept:
-            for r in range(m):
-                if not keep[r]:
-                    status[active[r]] = 1  # Status.NONFINITE
-        elif worst <= 1.0:
-            t += h_step
-            Ya, Y_new = Y_new, Ya
-            for r in range(m):  # explicit loops here and below: numba's array assignment is slow to compile
-                for c in range(width):
-                    Ka[0, r, c] = Ka[n_s, r, c]
-            n_steps += 1
-            factor = min(10.0, 0.9 * worst ** exponent) if worst > 0 else 10.0
-            if landing:
-                for r in range(m):
-                    for c in range(width):
-                        out[active[r], i_next, c] = Ya[r, c]
-                i_next += 1
-                h = max(h, h_step * factor)
-            else:
-                h = h_step * factor
+    left = m
+    for r in range(m):
+        if T < 2:
+            done[r] = True
+            left -= 1
+    while left > 0:
+        r = -1
+        for q in range(m):  # the sample whose time is earliest (ties: the first)
+            if not done[q] and (r < 0 or t[q] < t[r]):
+                r = q
+        i = lo + r
+        if counts[i, 0] + counts[i, 1] >= max_steps:
+            status[i] = 3  # Status.MAX_STEPS
+            done[r] = True
+            left -= 1
             continue
+        t_next = t_eval[i_next[r]]
+        # a step within a sliver of the output time lands on it; the sliver is at most 1e-3 of the step, or a
+        # step rejected just short of a switch at the output time would be stretched back to the rejected size
+        landing = t[r] + h[r] >= t_next - min(1e-12 * max(1.0, abs(t_next)), 1e-3 * h[r])
+        h_step = t_next - t[r] if landing else h[r]
+        for k in range(n_s + 1):
+            times[k] = t[r] + stage_times[k] * h_step
+        schedule(n_s + 1, times.ctypes, sched_data.ctypes, flat.ctypes)
+        y = Y[r:r + 1]
+        p = P[i:i + 1]
+        if have_k1[r]:
+            for c in range(width):
+                K[0, 0, c] = K0[r, c]
         else:
-            n_rejected += 1
-            h = h_step * max(0.2, 0.9 * worst ** exponent)
-            if h >= h_min:
-                continue
-            for r in range(m):
-                keep[r] = err[r] <= 1.0
-                if not keep[r]:
-                    status[active[r]] = 2  # Status.STEP_SIZE_COLLAPSE
-            h = h_step
-        # the samples kept, in order (states and parameters in place, the stages into a smaller array)
-        m_new = 0
-        K_kept = np.empty((n_s + 1, int(keep.sum()), width))
-        for r in range(m):
-            if keep[r]:
-                active[m_new] = active[r]
+            rhs(1, y.ctypes, p.ctypes, flat[0].ctypes, K[0].ctypes)
+            counts[i, 2] += 1
+        for s in range(1, n_s):
+            _stage_state_rows(0, 1, y, K, a[s], s, h_step, Yi)
+            rhs(1, Yi.ctypes, p.ctypes, flat[s].ctypes, K[s].ctypes)
+        _stage_state_rows(0, 1, y, K, b, n_s, h_step, Y_new)
+        rhs(1, Y_new.ctypes, p.ctypes, flat[n_s].ctypes, K[n_s].ctypes)
+        counts[i, 2] += n_s
+        have_k1[r] = True
+        err = np.empty(1)
+        _error_norm_rows(0, 1, y, Y_new, K, e5, e3, use_e3, h_step, rtol, atol, n_c, err)
+        ok = np.isfinite(err[0])
+        for c in range(width):
+            if not np.isfinite(K[n_s, 0, c]):
+                ok = False
+        if not ok:
+            status[i] = 1  # Status.NONFINITE
+            done[r] = True
+            left -= 1
+        elif err[0] <= 1.0:
+            t[r] += h_step
+            for c in range(width):
+                Y[r, c] = Y_new[0, c]
+                K0[r, c] = K[n_s, 0, c]
+            counts[i, 0] += 1
+            factor = min(10.0, 0.9 * err[0] ** exponent) if err[0] > 0 else 10.0
+            if landing:
                 for c in range(width):
-                    Ya[m_new, c] = Ya[r, c]
-                    for k in range(n_s + 1):
-                        K_kept[k, m_new, c] = Ka[k, r, c]
-                for c in range(pa.shape[1]):
-                    pa[m_new, c] = pa[r, c]
-                m_new += 1
-        active, Ya, pa, Ka = active[:m_new], Ya[:m_new], pa[:m_new], K_kept
-        Yi = np.empty((m_new, width))
-        Y_new = np.empty((m_new, width))
-        err = np.empty(m_new)
-    return n_steps, n_rejected, n_rhs
+                    out[i, i_next[r], c] = Y[r, c]
+                i_next[r] += 1
+                h[r] = max(h[r], h_step * factor)  # a step shortened to land does not shrink the next
+                if i_next[r] >= T:
+                    done[r] = True
+                    left -= 1
+            else:
+                h[r] = h_step * factor
+        else:
+            counts[i, 1] += 1
+            h[r] = h_step * max(0.2, 0.9 * err[0] ** exponent)
+            if h[r] < h_min:  # the sample cannot meet the tolerance
+                status[i] = 2  # Status.STEP_SIZE_COLLAPSE
+                done[r] = True
+                left -= 1
 
 
 def _still(n, Y, P, table, out):
@@ -313,24 +276,40 @@ class _StandIn:
 
 
 def compile_step_loop() -> None:
-    """The compiled step loop (:func:`_integrate_compiled`) compiled, or loaded from numba's cache, through
-    :func:`integrate` with stand-in callbacks: its machine code depends on the callbacks' signatures only, so
-    a process can compile it apart from, and while another compiles, a system's callbacks (one sample: the
-    one-thread path, where the loop runs)."""
+    """The compiled step loop (:func:`_each_serial` and :func:`_step_samples` in it) compiled, or loaded from
+    numba's cache, through :func:`integrate` with stand-in callbacks: its machine code depends on the callbacks'
+    signatures only, so a process can compile it apart from, and while another compiles, a system's callbacks
+    (one sample: the one-thread path)."""
     integrate(_StandIn(), np.zeros((1, 1)), np.array([0.0, 1e-3]), sensitivities=False)
 
 
-def _stage_state(Y, *args):
-    (_stage_state_parallel if len(Y) >= PARALLEL_MIN_BATCH else _stage_state_serial)(Y, *args)
+SAMPLE_BLOCK = 16  # samples stepped together (each with its own steps) per thread of a parallel integration
 
 
-def _error_norms(Y, *args):
-    (_error_norms_parallel if len(Y) >= PARALLEL_MIN_BATCH else _error_norms_serial)(Y, *args)
+@njit(cache=True)
+def _each_serial(rhs, schedule, sched_data, row_width, Y0, P, t_eval, a, b, stage_times, e5, e3, use_e3, n_s,
+                 exponent, rtol, atol, n_c, h, h_min, max_steps, out, status, counts):
+    """Every sample of the batch with its own steps, on one thread (a worker's task)."""
+    _step_samples(0, Y0.shape[0], rhs, schedule, sched_data, row_width, Y0, P, t_eval, a, b, stage_times, e5, e3,
+                  use_e3, n_s, exponent, rtol, atol, n_c, h, h_min, max_steps, out, status, counts)
+
+
+@njit(parallel=True, cache=True)
+def _each_parallel(rhs, schedule, sched_data, row_width, Y0, P, t_eval, a, b, stage_times, e5, e3, use_e3, n_s,
+                   exponent, rtol, atol, n_c, h, h_min, max_steps, out, status, counts):
+    """Every sample of the batch with its own steps, blocks of SAMPLE_BLOCK spread over numba's threads (an
+    in-process batch): the same results as one thread, since no sample depends on another."""
+    n = Y0.shape[0]
+    for j in prange((n + SAMPLE_BLOCK - 1) // SAMPLE_BLOCK):
+        _step_samples(j * SAMPLE_BLOCK, min(n, (j + 1) * SAMPLE_BLOCK), rhs, schedule, sched_data, row_width, Y0, P,
+                      t_eval, a, b, stage_times, e5, e3, use_e3, n_s, exponent, rtol, atol, n_c, h, h_min,
+                      max_steps, out, status, counts)
 
 
 @dataclass(frozen=True)
 class Solution:
-    """x (n, T, n_x); S_x (n, T, n_x, n_p) or None; status (n,) of :class:`Status` codes; counts per batch."""
+    """x (n, T, n_x); S_x (n, T, n_x, n_p) or None; status (n,) of :class:`Status` codes; the steps, rejected
+    steps and right-hand sides of the batch (summed over its samples), and ``steps`` (n,) each sample's."""
 
     t: np.ndarray
     x: np.ndarray
@@ -339,6 +318,7 @@ class Solution:
     n_steps: int
     n_rejected: int
     n_rhs: int
+    steps: np.ndarray | None = None
 
 
 def _stage(system, sched, Y, p, n_x, n_p, sensitivities):
@@ -351,11 +331,12 @@ def _stage(system, sched, Y, p, n_x, n_p, sensitivities):
     return np.concatenate([value, (jx @ S + jp).reshape(len(Y), -1)], axis=1)
 
 
-def _solution(t_eval, out, n_x, n_p, sensitivities, status, n_steps, n_rejected, n_rhs) -> Solution:
+def _solution(t_eval, out, n_x, n_p, sensitivities, status, counts) -> Solution:
     """x and S_x from the stacked outputs; a failed sample keeps the outputs it reached before failing
-    (the rest stay NaN)."""
+    (the rest stay NaN); ``counts`` (n, 3) each sample's steps, rejected steps and right-hand sides."""
     S_x = out[..., n_x:].reshape(len(out), t_eval.size, n_x, n_p) if sensitivities else None
-    return Solution(t_eval, out[..., :n_x], S_x, status, n_steps, n_rejected, n_rhs)
+    total = counts.sum(axis=0)
+    return Solution(t_eval, out[..., :n_x], S_x, status, int(total[0]), int(total[1]), int(total[2]), counts[:, 0])
 
 
 def integrate(
@@ -375,7 +356,8 @@ def integrate(
 ) -> Solution:
     """Integrate φ (and S when ``sensitivities``) for every row of ``p`` (n, n_p), output at ``t_eval``.
 
-    ``t_eval[0]`` is t0, where x = system.x0 and S = 0 unless ``y0`` (n, n_x [+ n_x·n_p]) gives the
+    ``t_eval[0]`` is t0, where x = system.x0 and S = 0 (x = x0(p) and S = ∂x0/∂p for a system with
+    ``initial_state(p)``, an uncertain initial state) unless ``y0`` (n, n_x [+ n_x·n_p]) gives the
     initial [x, vec(S)] of each sample (S row-major). The tolerances, |error| ≤ atol + rtol·|value| in the
     RMS norm of each sample, apply to the components of x (``error_control="state"``) or of x and S
     (``"all"``). With "state", S is integrated on the steps that x's error chose: it is then the
@@ -383,7 +365,8 @@ def integrate(
     rather than a separately controlled solution; on the STS closed loop it halves the cost of a
     sensitivity integration (808 steps for 50 samples, against 1,082 and 157 rejected with "all") and its
     over-approximations stay within 1.3e-7 of their width of the independent path (5.3e-8 with "all";
-    `workflow.accuracy`). ``progress(t)`` is called at each output time reached.
+    `workflow.accuracy`). Each sample takes its own steps (``max_steps`` is each sample's budget), so its
+    result is the same in any batch. ``progress(k)`` is called with the number of samples done.
     """
     p = np.atleast_2d(np.asarray(p, dtype=float))
     t_eval = np.asarray(t_eval, dtype=float)
@@ -396,102 +379,212 @@ def integrate(
     if error_control not in ERROR_CONTROL:
         raise ValueError(f"error_control: expected one of {list(ERROR_CONTROL)}, got {error_control!r}")
     tab: Tableau = TABLEAUX[method]
-    n_s = tab.stages
-    stage_times = np.append(tab.c, 1.0)
-    e3 = tab.e3 if tab.e3 is not None else np.zeros_like(tab.e5)
-    exponent = -1.0 / tab.order
     n, n_x, n_p = len(p), system.n_x, system.n_p
     if p.shape[1] != n_p:
         raise ValueError(f"p: expected parameter vectors of length {n_p}, got shape {p.shape}")
     width = n_x + (n_x * n_p if sensitivities else 0)
-    n_c = n_x if error_control == "state" else width  # the components in the error norm (leading ones)
+    step = _Step(tab, rtol, atol, n_x if error_control == "state" else width, float(first_step),
+                 1e-14 * max(1.0, abs(t_eval[-1])), int(max_steps))
     out = np.full((n, t_eval.size, width), np.nan)
     status = np.full(n, Status.SUCCESS, dtype=np.int8)
+    counts = np.zeros((n, 3), dtype=np.int64)  # each sample's steps, rejected steps, right-hand sides
 
-    Ya = np.zeros((n, width))  # states of the samples still active, in the order of `active`
-    Ya[:, :n_x] = system.x0
+    Y0 = np.zeros((n, width))
+    initial = getattr(system, "initial_state", None)
+    if initial is not None and y0 is None:  # x(t0) = x0(p) and S(t0) = ∂x0/∂p
+        x0, S0 = initial(p)
+        Y0[:, :n_x] = x0
+        if sensitivities:
+            Y0[:, n_x:] = S0.reshape(n, -1)
+    else:
+        Y0[:, :n_x] = system.x0
     if y0 is not None:
-        Ya[...] = np.broadcast_to(np.asarray(y0, dtype=float), Ya.shape)
-    out[:, 0] = Ya
-    active, pa = np.arange(n), p.copy()
-    Ka = np.empty((n_s + 1, n, width))  # stages and f(t+h, y_new); Ka[0] is carried across steps (FSAL)
+        Y0[...] = np.broadcast_to(np.asarray(y0, dtype=float), Y0.shape)
+    out[:, 0] = Y0
     compiled = getattr(system, "compiled_stages", None)
     rhs_c = None if compiled is None else compiled[1 if sensitivities else 0]
-    stage_schedule = getattr(system, "stage_schedule", None)  # the schedule rows, compiled, if the system has them
-    a_rows = np.ascontiguousarray(tab.a)
-    t, h = float(t_eval[0]), float(first_step)
-    h_min = 1e-14 * max(1.0, abs(t_eval[-1]))
     compiled_schedule = getattr(system, "compiled_schedule", None)
-    threaded = len(Ya) >= PARALLEL_MIN_BATCH and numba.get_num_threads() > 1
-    if rhs_c is not None and compiled_schedule is not None and progress is None and not threaded:
+    if rhs_c is not None and compiled_schedule is not None and progress is None:
         schedule_c, data, row_width = compiled_schedule
-        counts = _integrate_compiled(rhs_c, schedule_c,
-                                     np.ascontiguousarray(data, dtype=float), int(row_width), Ya, pa, t_eval, a_rows,
-                                     tab.b, stage_times, tab.e5, e3, tab.e3 is not None, n_s, exponent, rtol, atol, n_c, h,
-                                     h_min, int(max_steps), out, status)
-        return _solution(t_eval, out, n_x, n_p, sensitivities, status, *(int(c) for c in counts))
+        each = _each_parallel if n >= PARALLEL_MIN_BATCH and numba.get_num_threads() > 1 else _each_serial
+        each(rhs_c, schedule_c, np.ascontiguousarray(data, dtype=float), int(row_width), Y0, p, t_eval, step.a, tab.b,
+             step.stage_times, tab.e5, step.e3, tab.e3 is not None, tab.stages, step.exponent, rtol, atol, step.n_c,
+             step.first, step.h_min, step.max_steps, out, status, counts)
+        return _solution(t_eval, out, n_x, n_p, sensitivities, status, counts)
+    _integrate_python(system, rhs_c, step, Y0, p, t_eval, n_x, n_p, sensitivities, out, status, counts)
+    if progress is not None:
+        progress(n)
+    return _solution(t_eval, out, n_x, n_p, sensitivities, status, counts)
+
+
+@dataclass(frozen=True, eq=False)
+class _Step:
+    """The step control of one integration: the tableau's arrays, the tolerances, the components of the error
+    norm, the first step, the step size below which a sample fails, each sample's step budget."""
+
+    tab: Tableau
+    rtol: float
+    atol: float
+    n_c: int
+    first: float
+    h_min: float
+    max_steps: int
+
+    @property
+    def a(self) -> np.ndarray:
+        return np.ascontiguousarray(self.tab.a)
+
+    @property
+    def stage_times(self) -> np.ndarray:
+        return np.append(self.tab.c, 1.0)
+
+    @property
+    def e3(self) -> np.ndarray:
+        return self.tab.e3 if self.tab.e3 is not None else np.zeros_like(self.tab.e5)
+
+    @property
+    def exponent(self) -> float:
+        return -1.0 / self.tab.order
+
+
+@njit(cache=True)
+def _stage_state_each(Y, K, coeffs, n_stages, h, out):
+    """:func:`_stage_state_rows` with a step size per row, h (n,): the same operations on each entry."""
+    for r in range(Y.shape[0]):
+        for c in range(Y.shape[1]):
+            out[r, c] = 0.0
+    for j in range(n_stages):
+        for r in range(Y.shape[0]):
+            w = h[r] * coeffs[j]
+            if w != 0.0:
+                for c in range(Y.shape[1]):
+                    out[r, c] += w * K[j, r, c]
+    for r in range(Y.shape[0]):
+        for c in range(Y.shape[1]):
+            out[r, c] += Y[r, c]
+
+
+@njit(cache=True)
+def _error_norms_each(Y, Y_new, K, e5, e3, use_e3, h, rtol, atol, n_c, out):
+    """:func:`_error_norm_rows` with a step size per row, h (n,)."""
+    for r in range(Y.shape[0]):
+        _error_norm_rows(r, r + 1, Y, Y_new, K, e5, e3, use_e3, h[r], rtol, atol, n_c, out)
+
+
+def _integrate_python(system, rhs_c, step: _Step, Y: np.ndarray, P: np.ndarray, t_eval: np.ndarray, n_x: int,
+                      n_p: int, sensitivities: bool, out: np.ndarray, status: np.ndarray, counts: np.ndarray) -> None:
+    """The step loop in Python, every sample with its own step size, the samples vectorised: each pass, every
+    sample still going attempts one step of its own (its schedule at its own stage times), so a sample's
+    result is that of the one-sample loop; with compiled stages but a schedule in Python (``rhs_c``), one sample
+    at a time. Writes ``out``, ``status`` and ``counts`` (n, 3)."""
+    if rhs_c is not None:
+        for i in range(len(Y)):
+            counts[i] = _compiled_step_loop(system, rhs_c, step, Y[i:i + 1].copy(), P[i:i + 1].copy(), t_eval,
+                                            out[i:i + 1], status[i:i + 1])
+        return
+    tab = step.tab
+    n_s, stage_times, e3, exponent = tab.stages, step.stage_times, step.e3, step.exponent
+    T = t_eval.size
+    idx = np.arange(len(Y))
+    t = np.full(len(Y), float(t_eval[0]))
+    h = np.full(len(Y), step.first)
+    i_next = np.ones(len(Y), dtype=np.int64)
+    Y, P = Y.copy(), P.copy()
+    K = np.empty((n_s + 1, len(Y), Y.shape[1]))
+    sched = system.schedule(t)
+    K[0] = _stage(system, sched, Y, P, n_x, n_p, sensitivities)
+    counts[:, 2] += 1
+    while idx.size:
+        over = counts[idx, 0] + counts[idx, 1] >= step.max_steps
+        if over.any():
+            status[idx[over]] = Status.MAX_STEPS
+            idx, t, h, i_next, Y, P = (a[~over] for a in (idx, t, h, i_next, Y, P))
+            K = np.ascontiguousarray(K[:, ~over])
+            if not idx.size:
+                break
+        t_next = t_eval[i_next]
+        landing = t + h >= t_next - np.minimum(1e-12 * np.maximum(1.0, np.abs(t_next)), 1e-3 * h)
+        h_step = np.where(landing, t_next - t, h)
+        sched = system.schedule(t[None, :] + stage_times[:, None] * h_step[None, :])  # (n_s + 1, m, ...)
+        Yi = np.empty_like(Y)
+        for i in range(1, n_s):
+            _stage_state_each(Y, K, tab.a[i], i, h_step, Yi)
+            K[i] = _stage(system, tuple(s[i] for s in sched), Yi, P, n_x, n_p, sensitivities)
+        Y_new = np.empty_like(Y)
+        _stage_state_each(Y, K, tab.b, n_s, h_step, Y_new)
+        K[n_s] = _stage(system, tuple(s[n_s] for s in sched), Y_new, P, n_x, n_p, sensitivities)
+        counts[idx, 2] += n_s
+        err = np.empty(idx.size)
+        _error_norms_each(Y, Y_new, K, tab.e5, e3, tab.e3 is not None, h_step, step.rtol, step.atol, step.n_c, err)
+        ok = np.isfinite(err) & np.all(np.isfinite(K[n_s]), axis=1)
+        status[idx[~ok]] = Status.NONFINITE
+        accept = ok & (err <= 1.0)
+        with np.errstate(divide="ignore"):
+            factor = np.where(err > 0, np.minimum(10.0, 0.9 * err ** exponent), 10.0)
+            shrink = np.maximum(0.2, 0.9 * err ** exponent)
+        t = np.where(accept, t + h_step, t)
+        Y[accept], K[0, accept] = Y_new[accept], K[n_s, accept]
+        counts[idx[accept], 0] += 1
+        landed = accept & landing
+        out[idx[landed], i_next[landed]] = Y[landed]
+        i_next = i_next + landed
+        h = np.where(landed, np.maximum(h, h_step * factor), np.where(accept, h_step * factor, h))
+        reject = ok & ~accept
+        counts[idx[reject], 1] += 1
+        h = np.where(reject, h_step * shrink, h)
+        collapsed = reject & (h < step.h_min)  # the sample cannot meet the tolerance
+        status[idx[collapsed]] = Status.STEP_SIZE_COLLAPSE
+        keep = ok & ~collapsed & (i_next < T)
+        idx, t, h, i_next, Y, P = (a[keep] for a in (idx, t, h, i_next, Y, P))
+        K = np.ascontiguousarray(K[:, keep])
+
+
+def _compiled_step_loop(system, rhs_c, step: _Step, Ya: np.ndarray, pa: np.ndarray, t_eval: np.ndarray,
+                        out: np.ndarray, status: np.ndarray) -> tuple[int, int, int]:
+    """One sample's step loop in Python around the compiled step (:func:`_attempt_serial`: the stages as C
+    callbacks), the schedule from Python (``system.stage_schedule`` or ``system.schedule``); returns its counts."""
+    tab = step.tab
+    n_s, stage_times, e3, exponent, a_rows = tab.stages, step.stage_times, step.e3, step.exponent, step.a
+    K = np.empty((n_s + 1, 1, Ya.shape[1]))
+    stage_schedule = getattr(system, "stage_schedule", None)
+    t, h = float(t_eval[0]), step.first
     n_steps = n_rejected = n_rhs = 0
     have_k1 = False
     i_next = 1
-    while i_next < t_eval.size and active.size:
-        if n_steps + n_rejected >= max_steps:
-            status[active] = Status.MAX_STEPS
+    while i_next < t_eval.size:
+        if n_steps + n_rejected >= step.max_steps:
+            status[0] = Status.MAX_STEPS
             break
         t_next = t_eval[i_next]
-        landing = t + h >= t_next - 1e-12 * max(1.0, abs(t_next))
+        landing = t + h >= t_next - min(1e-12 * max(1.0, abs(t_next)), 1e-3 * h)
         h_step = t_next - t if landing else h
-        Yi = np.empty_like(Ya)
-        Y_new = np.empty_like(Ya)
-        err_norm = np.empty(active.size)
-        if rhs_c is not None:
-            flat = (stage_schedule(t + stage_times * h_step) if stage_schedule is not None else
-                    np.concatenate([np.ascontiguousarray(s, dtype=float).reshape(n_s + 1, -1)
-                                    for s in system.schedule(t + stage_times * h_step)], axis=1))
-            attempt = _attempt_parallel if len(Ya) >= PARALLEL_MIN_BATCH else _attempt_serial
-            attempt(rhs_c, Ya, Ka, pa, flat, a_rows, tab.b, n_s, h_step, tab.e5, e3, tab.e3 is not None, rtol, atol,
-                    n_c, not have_k1, Yi, Y_new, err_norm)
-            n_rhs += n_s + (not have_k1)
-            have_k1 = True
-        else:
-            sched = system.schedule(t + stage_times * h_step)
-            if not have_k1:
-                Ka[0] = _stage(system, tuple(s[0] for s in sched), Ya, pa, n_x, n_p, sensitivities)
-                n_rhs += 1
-                have_k1 = True
-            for i in range(1, n_s):
-                _stage_state(Ya, Ka, tab.a[i], i, h_step, Yi)
-                Ka[i] = _stage(system, tuple(s[i] for s in sched), Yi, pa, n_x, n_p, sensitivities)
-            _stage_state(Ya, Ka, tab.b, n_s, h_step, Y_new)
-            Ka[n_s] = _stage(system, tuple(s[n_s] for s in sched), Y_new, pa, n_x, n_p, sensitivities)
-            n_rhs += n_s
-            _error_norms(Ya, Y_new, Ka, tab.e5, e3, tab.e3 is not None, h_step, rtol, atol, n_c, err_norm)
-        keep = np.isfinite(err_norm) & np.all(np.isfinite(Ka[n_s]), axis=1)
-        worst = float(err_norm[keep].max()) if keep.any() else 0.0
-        if not keep.all():
-            status[active[~keep]] = Status.NONFINITE
-        elif worst <= 1.0:
+        flat = (stage_schedule(t + stage_times * h_step) if stage_schedule is not None else
+                np.concatenate([np.ascontiguousarray(s, dtype=float).reshape(n_s + 1, -1)
+                                for s in system.schedule(t + stage_times * h_step)], axis=1))
+        Yi, Y_new, err = np.empty_like(Ya), np.empty_like(Ya), np.empty(1)
+        _attempt_serial(rhs_c, Ya, K, pa, flat, a_rows, tab.b, n_s, h_step, tab.e5, e3, tab.e3 is not None,
+                        step.rtol, step.atol, step.n_c, not have_k1, Yi, Y_new, err)
+        n_rhs += n_s + (not have_k1)
+        have_k1 = True
+        if not (np.isfinite(err[0]) and np.all(np.isfinite(K[n_s]))):
+            status[0] = Status.NONFINITE
+            break
+        if err[0] <= 1.0:
             t += h_step
             Ya = Y_new
-            Ka[0] = Ka[n_s]
+            K[0] = K[n_s]
             n_steps += 1
-            factor = min(10.0, 0.9 * worst**exponent) if worst > 0 else 10.0
+            factor = min(10.0, 0.9 * err[0] ** exponent) if err[0] > 0 else 10.0
             if landing:
-                out[active, i_next] = Ya
+                out[0, i_next] = Ya[0]
                 i_next += 1
-                if progress is not None:
-                    progress(t)
                 h = max(h, h_step * factor)  # a step shortened to land does not shrink the next
             else:
                 h = h_step * factor
             continue
-        else:
-            n_rejected += 1
-            h = h_step * max(0.2, 0.9 * worst**exponent)
-            if h >= h_min:
-                continue
-            # The batch cannot meet the tolerance: freeze the samples that fail it, go on with the rest.
-            keep = err_norm <= 1.0
-            status[active[~keep]] = Status.STEP_SIZE_COLLAPSE
-            h = h_step
-        active, Ya, pa, Ka = active[keep], Ya[keep], pa[keep], np.ascontiguousarray(Ka[:, keep])
-    return _solution(t_eval, out, n_x, n_p, sensitivities, status, n_steps, n_rejected, n_rhs)
+        n_rejected += 1
+        h = h_step * max(0.2, 0.9 * err[0] ** exponent)
+        if h < step.h_min:
+            status[0] = Status.STEP_SIZE_COLLAPSE
+            break
+    return n_steps, n_rejected, n_rhs

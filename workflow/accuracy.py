@@ -58,7 +58,7 @@ def solve_ivp_trajectories(loop: STSClosedLoop, P: np.ndarray, t: np.ndarray, se
 
     def rhs(tau: float, y: np.ndarray) -> np.ndarray:
         Y = y.reshape(n, width)
-        sched = tuple(s[0] for s in loop.schedule(np.array([tau])))
+        sched = tuple(s[0] for s in loop.exact_schedule(np.array([tau])))
         if not sensitivities:
             return loop.rhs_reference(sched, Y, P).ravel()
         value, jx, jp = loop.rhs_and_jacobians(sched, Y[:, :n_x], P)
@@ -83,7 +83,7 @@ def complex_step_values(loop: STSClosedLoop, t: np.ndarray, x: np.ndarray, S: np
                         ) -> tuple[np.ndarray, np.ndarray | None]:
     """[x, y, u] (n, T, 14) and, with S^x, [S^x; S^y; S^u] (n, T, 14, 12), S^y and S^u as
     Im(g(x + i h S^x_j, p + i h e_j)) / h for g = ζ and g = the feedback law."""
-    sched = loop.schedule(t)
+    sched = loop.exact_schedule(t)
     p = P[:, None, :]
     values = np.concatenate([x, _zeta_complex(x.astype(complex), p.astype(complex)).real,
                              loop.feedback(sched, x)], axis=-1)

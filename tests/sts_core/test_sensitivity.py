@@ -94,16 +94,22 @@ def test_error_control_of_the_state_alone_takes_fewer_steps_and_rejects_a_bad_va
 def test_sensitivities_match_finite_differences_of_trajectories(problem):
     cl = problem.closed_loop
     p0 = latin_hypercube(problem.box, 1, 5)[0]
-    h = 1e-4 * problem.box.width  # central differences: truncation error ~ (h/width)^2 ~ 1e-8
-    P = np.vstack([p0 + np.diag(h), p0 - np.diag(h)])
     t_eval = problem.t_eval
-    fd_sol = integrate(cl, P, t_eval, sensitivities=False, rtol=1e-12, atol=1e-14)
-    fd = (fd_sol.x[:12] - fd_sol.x[12:]) / (2 * h)[:, None, None]  # (param, T, state)
-    fd = np.moveaxis(fd, 0, -1)
+
+    def central(f):
+        h = f * problem.box.width
+        P = np.vstack([p0 + np.diag(h), p0 - np.diag(h)])
+        x = integrate(cl, P, t_eval, sensitivities=False, rtol=1e-13, atol=1e-15).x
+        return np.moveaxis((x[:12] - x[12:]) / (2 * h)[:, None, None], 0, -1)  # (T, state, param)
+
+    # Every sample steps on its own, so the two trajectories' integration errors (~2e-12) no longer cancel in
+    # the difference: steps of 2 % and 4 % of the width keep that noise near 1e-7, and Richardson's
+    # extrapolation removes the h² truncation the wide steps bring.
+    fd = (4 * central(0.02) - central(0.04)) / 3
     sol = integrate(cl, p0, t_eval, rtol=1e-10, atol=1e-12)
     scale = np.abs(fd).max(axis=0, keepdims=True)
     rel = np.abs(sol.S_x[0] - fd) / np.where(scale > 0, scale, 1.0)
-    # Measured ~1e-7 (FD truncation and the trajectories' integration error divided by 2h).
+    # Measured 1.2e-6 (h⁴ truncation, the noise divided by 2h, and S's own integration error at 1e-10).
     assert rel.max() < 1e-5, rel.max()
 
 
@@ -180,9 +186,10 @@ class _PythonStages:
     def __init__(self, loop):
         self.loop, self.n_x, self.n_p, self.x0 = loop, loop.n_x, loop.n_p, loop.x0
 
-    def schedule(self, t):
-        rows = self.loop.stage_schedule(t)
-        return rows[:, :6], rows[:, 6:10], rows[:, 10:].reshape(-1, 4, 6)
+    def schedule(self, t):  # the time axes in front, as ParametricSystem.schedule (each sample has its own times)
+        shape = np.shape(t)
+        rows = self.loop.stage_schedule(np.ravel(t))
+        return rows[:, :6].reshape(shape + (6,)), rows[:, 6:10].reshape(shape + (4,)), rows[:, 10:].reshape(shape + (4, 6))
 
     def rhs(self, sched, x, p):
         return self.loop.rhs(sched, x, p)
@@ -237,7 +244,7 @@ def test_the_compiled_integration_stops_at_max_steps_like_the_python_loop(proble
     P = latin_hypercube(problem.box, 4, 2)
     fast = integrate(problem.closed_loop, P, problem.t_eval, max_steps=50)
     slow = integrate(_PythonStages(problem.closed_loop), P, problem.t_eval, max_steps=50)
-    assert np.all(fast.status == Status.MAX_STEPS) and fast.n_steps + fast.n_rejected == 50
+    assert np.all(fast.status == Status.MAX_STEPS) and fast.n_steps + fast.n_rejected == 50 * len(P)  # each its own
     np.testing.assert_array_equal(fast.status, slow.status)
     np.testing.assert_array_equal(fast.x, slow.x)  # the times reached before the budget ran out; NaN after
 

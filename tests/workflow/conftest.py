@@ -31,7 +31,7 @@ def small_config(tmp_path: Path) -> Path:
 # then the checks' passes): how many of its kernels numba loaded from its cache and how many it compiled
 CACHE_PROBE = """
 import json, numba
-from sts_core.sensitivity import _integrate_compiled
+from sts_core.sensitivity import _each_serial
 from workflow.config import RunConfig
 from workflow.tasks import limit_threads, simulate
 config = RunConfig.from_file(None)
@@ -43,7 +43,7 @@ from sts_core.validation import _accumulate, _scan, containment, witnesses
 V = config.description.values(simulate(config, d.box.nominal[None], sensitivities=False).x, d.box.nominal[None])
 witnesses(V, V[0] - 1, V[0] + 1)
 containment(V, V[0] - 1, V[0] + 1)
-stats = [k.stats for k in (_integrate_compiled, _scan, _accumulate)]
+stats = [k.stats for k in (_each_serial, _scan, _accumulate)]
 print(json.dumps({"hits": sum(sum(s.cache_hits.values()) for s in stats),
                   "misses": sum(sum(s.cache_misses.values()) for s in stats)}))
 """

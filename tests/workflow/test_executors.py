@@ -120,14 +120,14 @@ ran = compile_shared(config, int(sys.argv[1]), 2)
 from workflow.tasks import simulate
 d = config.description
 simulate(config, d.box.nominal[None], False, d.t_eval[:3])
-from sts_core.sensitivity import _integrate_compiled
+from sts_core.sensitivity import _each_serial
 from sts_core.systems.sts import kernels
 from sts_core.validation import _accumulate, _scan
 compiled = {name: sum(k.stats.cache_misses.values()) for name, k in
-            (("step loop", _integrate_compiled), ("scan", _scan), ("accumulate", _accumulate))}
+            (("step loop", _each_serial), ("scan", _scan), ("accumulate", _accumulate))}
 compiled["sensitivity callback"] = 1 - kernels.callback("sensitivity_rhs").cache_hits
 compiled["simulation callback"] = 1 - kernels.callback("rhs").cache_hits
-compiled["schedule"] = 1 - kernels.callback("lqr_schedule").cache_hits
+compiled["schedule"] = 1 - kernels.callback("schedule").cache_hits
 print(json.dumps({"ran": ran, "compiled": compiled}))
 """
 

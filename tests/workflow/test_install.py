@@ -60,7 +60,7 @@ def test_the_wheel_installs_and_runs_outside_the_checkout(tmp_path):
             "sts_core/systems/models/pendulum.toml"} <= in_tree
     assert not in_tree - in_wheel, f"not in the wheel: {sorted(in_tree - in_wheel)}"
     # and the paper's numba kernels compiled (setup.py), in numba's cache beside their sources
-    assert any(n.startswith("sts_core/__pycache__/sensitivity._integrate_compiled-") and n.endswith(".nbi")
+    assert any(n.startswith("sts_core/__pycache__/sensitivity._each_serial-") and n.endswith(".nbi")
                for n in in_wheel)
 
     _run([sys.executable, "-m", "venv", venv], cwd=tmp_path)  # no system site packages

@@ -64,7 +64,7 @@ class STSIntervalClosedLoop:
         self.loop = loop
         table = loop.reference.table  # PPoly of [x̂, û, A, B2] (sts_core.systems.sts.reference.TabulatedReference)
         self._ref_breaks, self._ref_c = np.asarray(table.x), np.asarray(table.c)
-        dense = loop.gain.table  # DOP853 dense output of P(τ), τ = tf − t (sts_core.systems.sts.lqr._DenseTable)
+        dense = loop.gain.table  # DOP853 dense output of P(τ), τ = tf − t (sts_core.lqr.DenseTable)
         self._P = dense
         self._R_inv = np.asarray(loop.gain.R_inv)
         self._tf = float(loop.reference.tf)

@@ -18,6 +18,7 @@ from numba import carray, cfunc, njit, prange
 
 from . import _generated
 from ...fma import fma
+from ...hermite import packed_rows
 from ...sensitivity import PARALLEL_MIN_BATCH, SCHEDULE, STAGE_RHS
 
 # Inlined into the batch loops (numba IR), reading elements and passing tuples, so that the model's terms stay in
@@ -193,9 +194,7 @@ def _count_below(a, v, right):
     return lo
 
 
-# The schedule rows [x̂, û, K] at the stage times, compiled: the same evaluation as the reference's
-# PPoly (scipy's evaluate_poly1 order) and the LQR's dense table (lqr._DenseTable), then K = R⁻¹ B2ᵀ P
-# (eq:LQRgain) or the tabulated gain's linear interpolation.
+# The reference's PPoly evaluated as scipy does (its evaluate_poly1 order), for the Riccati right-hand side.
 @njit(cache=True)
 def _ppoly_segment(x, t):
     """The piece of a PPoly with breakpoints x (m+1,) that holds t (extrapolating), and t − its start."""
@@ -216,16 +215,6 @@ def _ppoly_columns(c, i, s, lo, hi, out, at):
             out[at + j] = out[at + j] + c[order - kp, i, lo + j] * z
         if kp < order:
             z *= s
-
-
-@njit(cache=True)
-def _reference_rows(ts, x, c, out):
-    """out[k, 0:10] = [x̂, û](ts[k]) and out[k, 34:58] = B2(ts[k]) (row-major) from the PPoly of
-    [x̂, û, A, B2] (c (6, m, 70), breakpoints x (m+1,), extrapolating)."""
-    for k in range(ts.shape[0]):
-        i, s = _ppoly_segment(x, ts[k])
-        _ppoly_columns(c, i, s, 0, 10, out[k], 0)  # [x̂, û]
-        _ppoly_columns(c, i, s, 46, 70, out[k], 34)  # B2
 
 
 @njit(cache=True)
@@ -267,138 +256,14 @@ def riccati_rhs(tau, y, tf, x, c, Q, R_inv):
     return out
 
 
-@njit(cache=True)
-def lqr_schedule_rows(ts, x, c, dense_ts, t_old, h, F_reversed, y_old, R_inv, tf):
-    """(n, 34) rows [x̂ (6), û (4), K_LQR (4×6)] at the times ts, K_LQR = R⁻¹ B2ᵀ P(tf − t)."""
-    n = ts.shape[0]
-    out = np.empty((n, 58))
-    _reference_rows(ts, x, c, out)
-    m = h.shape[0]
-    P = np.empty(36)
-    RB = np.empty((4, 6))
-    for k in range(n):
-        tau = tf - ts[k]
-        seg = _count_below(dense_ts, tau, False) - 1
-        seg = min(max(seg, 0), m - 1)
-        r = (tau - t_old[seg]) / h[seg]
-        for e in range(36):  # P's entries side by side, each summed in lqr._DenseTable's order
-            P[e] = 0.0
-        for q in range(F_reversed.shape[0]):
-            w = r if q % 2 == 0 else 1 - r
-            for e in range(36):
-                P[e] = (P[e] + F_reversed[q, seg, e]) * w
-        for e in range(36):
-            P[e] = P[e] + y_old[seg, e]
-        for a in range(4):  # R⁻¹ B2ᵀ
-            for b in range(6):
-                acc = 0.0
-                for q in range(4):
-                    acc += R_inv[a, q] * out[k, 34 + 4 * b + q]
-                RB[a, b] = acc
-        for a in range(4):
-            for b in range(6):
-                acc = 0.0
-                for q in range(6):
-                    acc += RB[a, q] * P[6 * q + b]
-                out[k, 10 + 6 * a + b] = acc
-    return out[:, :34].copy()
-
-
-@njit(cache=True)
-def tabulated_schedule_rows(ts, x, c, t_grid, K_table):
-    """(n, 34) rows [x̂ (6), û (4), K (4×6)] with K linear in t on its grid, constant beyond its ends."""
-    n = ts.shape[0]
-    out = np.empty((n, 58))
-    _reference_rows(ts, x, c, out)
-    g = t_grid.shape[0]
-    for k in range(n):
-        t = min(max(ts[k], t_grid[0]), t_grid[g - 1])
-        i = _count_below(t_grid, t, True) - 1
-        i = min(max(i, 0), g - 2)
-        w = (t - t_grid[i]) / (t_grid[i + 1] - t_grid[i])
-        for a in range(4):
-            for b in range(6):
-                out[k, 10 + 6 * a + b] = (1 - w) * K_table[i, a, b] + w * K_table[i + 1, a, b]
-    return out[:, :34].copy()
-
-
-# The schedule rows as one C callback of the compiled integration (sts_core.sensitivity.SCHEDULE): the
-# tables of the reference and of the gain packed into one float64 array, a header first.
-SCHEDULE_HEADER = 9  # kind (0 LQR, 1 tabulated), length, m, order + 1, columns, then per kind (see the packers)
-
-
-def pack_lqr_schedule(x, c, dense_ts, t_old, h, F_reversed, y_old, R_inv, tf) -> np.ndarray:
-    """The arguments of :func:`lqr_schedule_rows` after ``ts`` as one array for :func:`lqr_schedule`."""
-    k, m, ncol = c.shape
-    q, md, ny = F_reversed.shape
-    parts = [x, c, dense_ts, t_old, h, F_reversed, y_old, R_inv]
-    body = np.concatenate([np.ascontiguousarray(a, dtype=float).ravel() for a in parts])
-    head = np.array([0, SCHEDULE_HEADER + body.size, m, k, ncol, md, q, ny, tf], dtype=float)
-    return np.concatenate([head, body])
-
-
-def pack_tabulated_schedule(x, c, t_grid, K_table) -> np.ndarray:
-    """The arguments of :func:`tabulated_schedule_rows` after ``ts`` as one array for :func:`tabulated_schedule`."""
-    k, m, ncol = c.shape
-    body = np.concatenate([np.ascontiguousarray(a, dtype=float).ravel() for a in (x, c, t_grid, K_table)])
-    head = np.array([1, SCHEDULE_HEADER + body.size, m, k, ncol, len(t_grid), 0, 0, 0], dtype=float)
-    return np.concatenate([head, body])
-
-
-@njit(cache=True)
-def _reference_table(D):
-    """The reference's PPoly (x, c) in the packed tables D (views, no copies), and where the gain's begin."""
-    m, k, ncol = int(D[2]), int(D[3]), int(D[4])
-    o = SCHEDULE_HEADER
-    x = D[o:o + m + 1]
-    c = D[o + m + 1:o + m + 1 + k * m * ncol].reshape((k, m, ncol))
-    return x, c, o + m + 1 + k * m * ncol
-
-
-@njit(cache=True)
-def _copy_rows(rows, out):
-    for i in range(rows.shape[0]):
-        for j in range(rows.shape[1]):
-            out[i, j] = rows[i, j]
-
-
-@njit(cache=True)
-def _lqr_schedule(D, ts, out):
-    x, c, o = _reference_table(D)
-    md, q, ny = int(D[5]), int(D[6]), int(D[7])
-    dense_ts = D[o:o + md + 1]
-    o += md + 1
-    t_old = D[o:o + md]
-    o += md
-    h = D[o:o + md]
-    o += md
-    F = D[o:o + q * md * ny].reshape((q, md, ny))
-    o += q * md * ny
-    y_old = D[o:o + md * ny].reshape((md, ny))
-    o += md * ny
-    R_inv = D[o:o + 16].reshape((4, 4))
-    _copy_rows(lqr_schedule_rows(ts, x, c, dense_ts, t_old, h, F, y_old, R_inv, D[8]), out)
-
-
-@njit(cache=True)
-def _tabulated_schedule(D, ts, out):
-    x, c, o = _reference_table(D)
-    g = int(D[5])
-    _copy_rows(tabulated_schedule_rows(ts, x, c, D[o:o + g], D[o + g:o + g + g * 24].reshape((g, 4, 6))), out)
-
-
-# The callbacks only wrap pointers and call compiled functions (numba caches those; a cfunc's own body
-# is what a first run compiles in every worker, so it stays small).
-def lqr_schedule(n, times, data, out):
-    _lqr_schedule(carray(data, (int(carray(data, (2,))[1]),)), carray(times, (n,)), carray(out, (n, 34)))
-
-
-def tabulated_schedule(n, times, data, out):
-    _tabulated_schedule(carray(data, (int(carray(data, (2,))[1]),)), carray(times, (n,)), carray(out, (n, 34)))
+# The schedule as one C callback of the compiled integration (sts_core.sensitivity.SCHEDULE): the Hermite table of
+# the closed loop (STSClosedLoop.table), packed behind its length.
+def schedule(n, times, data, out):
+    packed_rows(carray(times, (n,)), carray(data, (int(carray(data, (1,))[0]),)), 1, carray(out, (n, 34)))
 
 
 _CALLBACKS = {"rhs": (STAGE_RHS, stage_rhs), "sensitivity_rhs": (STAGE_RHS, stage_sensitivity_rhs),
-              "lqr_schedule": (SCHEDULE, lqr_schedule), "tabulated_schedule": (SCHEDULE, tabulated_schedule)}
+              "schedule": (SCHEDULE, schedule)}
 
 
 @lru_cache(maxsize=None)

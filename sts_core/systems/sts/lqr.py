@@ -5,35 +5,16 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.integrate import solve_ivp
-
+from ...lqr import DenseTable, check_weights as _check_weights, solve_riccati
 from .dynamics import f_and_jacobians
 from .kernels import riccati_rhs
 from .reference import Reference, TabulatedReference
 
 
 def check_weights(Q: np.ndarray, R: np.ndarray, S: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Q, S symmetric positive semi-definite (6×6) and R symmetric positive definite (4×4), else ValueError."""
-    out = []
-    for name, W, n, strict in (("Q", Q, 6, False), ("R", R, 4, True), ("S", S, 6, False)):
-        try:
-            W = np.asarray(W, dtype=float)
-        except (TypeError, ValueError) as exc:
-            raise ValueError(f"{name}: not a numeric matrix ({exc})") from None
-        if W.ndim == 1:
-            W = np.diag(W)
-        if W.shape != (n, n):
-            raise ValueError(f"{name}: expected a {n}x{n} matrix or {n} diagonal entries, got shape {W.shape}")
-        if not np.all(np.isfinite(W)):
-            raise ValueError(f"{name}: entries must be finite")
-        if not np.allclose(W, W.T, rtol=1e-12, atol=0):
-            raise ValueError(f"{name}: must be symmetric")
-        lam = np.linalg.eigvalsh(W).min()
-        if (strict and lam <= 0) or (not strict and lam < -1e-12 * max(1.0, np.abs(W).max())):
-            kind = "positive definite" if strict else "positive semi-definite"
-            raise ValueError(f"{name}: must be {kind} (smallest eigenvalue {lam:.3g})")
-        out.append(W)
-    return tuple(out)
+    """Q, S symmetric positive semi-definite (6×6) and R symmetric positive definite (4×4), else ValueError
+    (:func:`sts_core.lqr.check_weights` at the STS system's sizes)."""
+    return _check_weights(Q, R, S, 6, 4)
 
 
 def linearise(reference: Reference, t: np.ndarray):
@@ -43,43 +24,13 @@ def linearise(reference: Reference, t: np.ndarray):
     return A, B1, B2
 
 
-class _DenseTable:
-    """scipy's DOP853 dense output (an ``OdeSolution``) as stacked arrays, evaluated in one pass.
-
-    The same 7th-degree polynomials in the same operation order as
-    ``scipy.integrate._ivp.rk.Dop853DenseOutput``, without its Python loop over segments (it cost
-    ~0.1 ms per call, a fifth of a 50-sample integration step).
-    """
-
-    def __init__(self, solution) -> None:
-        parts = solution.interpolants
-        self.ts = np.asarray(solution.ts, dtype=float)
-        self.t_old = np.array([d.t_old for d in parts])
-        self.h = np.array([d.h for d in parts])
-        self.F_reversed = np.stack([d.F[::-1] for d in parts], axis=1)  # (7, m, n_y)
-        self.y_old = np.stack([d.y_old for d in parts])
-
-    def __call__(self, t: np.ndarray) -> np.ndarray:
-        """Values at t (n,), shape (n, n_y); a time on a step boundary takes the earlier step (as scipy)."""
-        seg = np.clip(np.searchsorted(self.ts, t, side="left") - 1, 0, len(self.h) - 1)
-        x = ((t - self.t_old[seg]) / self.h[seg])[:, None]
-        y = np.zeros((len(t), self.y_old.shape[1]))
-        for i, F in enumerate(self.F_reversed[:, seg]):
-            y += F
-            y *= x if i % 2 == 0 else 1 - x
-        return y + self.y_old[seg]
-
-
-class _Diverged(ArithmeticError):
-    pass
-
-
 @dataclass(frozen=True, eq=False)
 class LQRGain:
     """K_LQR(t) = R⁻¹ B2(t)ᵀ P(t) (`eq:LQRgain`), P from `eq:Ric` solved backwards from P(tf) = S.
 
-    A(t), B2(t) come from the tabulated reference. P is the dense (continuous, 7th-order) interpolant of an explicit 8(5,3) Runge–Kutta solve
-    (DOP853) at the given tolerances, so K is available at any t in [0, tf], including the terminal
+    A(t), B2(t) come from the tabulated reference. P is the dense (continuous, 7th-order) interpolant of an
+    explicit 8(5,3) Runge–Kutta solve (DOP853, :func:`sts_core.lqr.solve_riccati`, with the Riccati right-hand
+    side compiled) at the given tolerances, so K is available at any t in [0, tf], including the terminal
     layer, where |K| rises from ~7e2 at t = 3.49 s to ~2e5 at tf.
     """
 
@@ -100,24 +51,15 @@ class LQRGain:
         table = self.reference.table
 
         def rhs(tau, y):  # τ = tf − t, so dP/dτ = −Ṗ; compiled: the NumPy form cost 0.35 s per process
-            dP = riccati_rhs(tau, y, tf, table.x, table.c, Q, R_inv)
-            if not np.isfinite(dP).all():  # solve_ivp would go on with t = NaN for ever (S = 1e200 did)
-                raise _Diverged(f"dP/dtau is not finite at t = {tf - tau:g} s")
-            return dP
+            return riccati_rhs(tau, y, tf, table.x, table.c, Q, R_inv)
 
-        try:
-            sol = solve_ivp(rhs, (0.0, tf), S.ravel(), method="DOP853", rtol=self.rtol, atol=self.atol,
-                            dense_output=True)
-        except _Diverged as exc:
-            raise RuntimeError(f"Riccati equation (eq:Ric) failed: {exc}") from None
-        if not sol.success:
-            raise RuntimeError(f"Riccati equation (eq:Ric) failed: {sol.message}")
-        object.__setattr__(self, "_table", _DenseTable(sol.sol))
+        solution = solve_riccati(rhs, S, 0.0, tf, R_inv, self.rtol, self.atol)
+        object.__setattr__(self, "_table", solution.table)
         object.__setattr__(self, "_R_inv", R_inv)
-        object.__setattr__(self, "n_rhs_", sol.nfev)
+        object.__setattr__(self, "n_rhs_", solution.n_rhs)
 
     @property
-    def table(self) -> "_DenseTable":
+    def table(self) -> DenseTable:
         """The stacked dense output of P(τ), τ = tf − t (polynomial pieces), read-only."""
         return self._table
 
