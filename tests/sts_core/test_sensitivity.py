@@ -240,6 +240,21 @@ def test_the_compiled_integration_and_step_are_the_python_step_bit_for_bit(probl
                 np.testing.assert_array_equal(fast.S_x, slow.S_x)
 
 
+def test_a_samples_trajectory_depends_on_its_parameters_alone_not_on_its_batch(problem):
+    """Each sample steps on its own: sample k integrated in a batch of 70 (the threaded loop), in a batch of 5
+    (serial) in another order, and alone gives the same bits of x and S, and the same step count (the rule
+    that makes results identical across chunk sizes and worker counts)."""
+    P = latin_hypercube(problem.box, 70, 11)
+    t = problem.t_eval[:80]
+    ref = integrate(problem.closed_loop, P, t)
+    for rows in ([40, 3, 17, 69, 0], [17], [69]):
+        sol = integrate(problem.closed_loop, P[rows], t)
+        np.testing.assert_array_equal(sol.x, ref.x[rows])
+        np.testing.assert_array_equal(sol.S_x, ref.S_x[rows])
+        np.testing.assert_array_equal(sol.steps, ref.steps[rows])
+    assert len(set(ref.steps)) > 1  # the samples do differ in their steps
+
+
 def test_the_compiled_integration_stops_at_max_steps_like_the_python_loop(problem):
     P = latin_hypercube(problem.box, 4, 2)
     fast = integrate(problem.closed_loop, P, problem.t_eval, max_steps=50)
