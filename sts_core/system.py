@@ -16,7 +16,9 @@ class ParametricSystem(Protocol):
     each array with the time axes in front; the integrator evaluates it once for all stage times of
     a step and hands one time slice to ``rhs``/``rhs_and_jacobians``. Batched: x (n, n_x), p (n, n_p).
     A system may also offer ``sensitivity_rhs(sched, Y, p)``, the fused right-hand side of
-    [x; vec(S)] (S row-major), which the integrator then uses instead of the Jacobians.
+    [x; vec(S)] (S row-major), which the integrator then uses instead of the Jacobians, and
+    ``initial_state(p)`` → (x0 (n, n_x), ∂x0/∂p (n, n_x, n_p)), an initial state that depends on the
+    parameters (then S(t0) = ∂x0/∂p; ``x0`` is its value at the nominal parameters).
     """
 
     x0: np.ndarray

@@ -336,7 +336,6 @@ def _refused(command: str, kind: str, exc: Exception) -> int:
 
 
 def cmd_compare(args) -> int:
-    _start_workers_early(args, drawing=False)
     from .design.compare import run_comparison
     from .config import ConfigError, RunConfig
     from .design.pool import PoolError, load_pool
@@ -350,6 +349,7 @@ def cmd_compare(args) -> int:
     except ConfigError as exc:
         return _refused("compare", "configuration", exc)
     _check_outputs(args)
+    _start_workers_early(args, drawing=False)  # only once the input is known to be good
     record = _on_cluster(args, lambda executor, quiet: run_comparison(pool, args.store, executor, log=_say,
                                                                      quiet_executor=quiet))
     if isinstance(record, int):
@@ -367,10 +367,9 @@ def cmd_compare(args) -> int:
 
 
 def cmd_tune(args) -> int:
-    _start_workers_early(args, drawing=False)
     from .config import ConfigError, RunConfig
     from .design.pool import PoolError
-    from .design.tune import load_search, run_tune
+    from .design.tune import check_search, load_search, resolve_search, run_tune
 
     try:
         base = RunConfig.from_file(args.config) if args.config else None
@@ -379,11 +378,14 @@ def cmd_tune(args) -> int:
             from dataclasses import replace
 
             search = replace(search, designs=args.designs)
+        search = resolve_search(search, base)
+        check_search(search, base)  # every design of the screen, as the search will make them
     except PoolError as exc:
         return _refused("tune", "search", exc)
     except ConfigError as exc:
         return _refused("tune", "configuration", exc)
     _check_outputs(args)
+    _start_workers_early(args, drawing=False)  # only once the input is known to be good
 
     def work(executor, quiet):
         try:
@@ -406,11 +408,9 @@ def cmd_tune(args) -> int:
 
         files = tune_report(args.store, Path(args.out))
         print(f"report: {len(files)} files in {args.out}", file=sys.stderr)
-    from .design.tune import REFERENCES
-
     screened = next(iter(record.stages.values()))
     confirmed = [n for n in record.finalists if record.confirm.designs[n]["status"] == "analysed"]
-    print(f"sts-reach tune: {len(screened['designs']) - len(REFERENCES)} designs screened ({len(screened['failed'])} failed), "
+    print(f"sts-reach tune: {len(screened['designs']) - len(record.references)} designs screened ({len(screened['failed'])} failed), "
           f"{len(confirmed)} of {len(record.finalists)} finalists analysed in full"
           + (f"; best: {record.best}" if confirmed else ""), file=sys.stderr)
     return 0 if confirmed else EXIT_NO_DESIGN

@@ -74,24 +74,57 @@ def _config_error(exc: Exception) -> ConfigError:
     return ConfigError(str(exc) if str(exc).startswith("model.") else f"problem.model: {exc}")
 
 
+def _model_declarations(cfg: dict):
+    """The declarations of the configuration's model file (its design variables, traced once per process)."""
+    import json
+
+    from .model_file import declarations_of
+
+    model = cfg["problem"]["model"]
+    return declarations_of(model["source"], model["file"], json.dumps(dict(cfg["model"]), sort_keys=True))
+
+
+def _model_space(cfg: dict) -> tuple:
+    """A model file's design variables (``design`` and, for a model with the tool's LQR, Q_scale, R_scale, S_scale)."""
+    try:
+        return _model_declarations(cfg).design
+    except Exception as exc:  # the model's own mistake: the configuration's check names it
+        raise ConfigError(f"problem.model: {exc}") from None
+
+
 def _model_design(entry: dict, cfg: dict, folder: Path | None) -> dict[str, dict]:
-    """A pool entry of a model-file system: ``model``, the design's own model file (its controller, written in
-    its equations; relative to the pool file), in place of the shared one."""
-    unknown = sorted(set(entry) - {"model"})
+    """A pool entry of a model-file system: its design variables by value (``KP = 40.0``; a vector one as one
+    number or one per entry), each within its declared range; or ``model``, the design's own model file
+    (relative to the pool file), in place of the shared one."""
+    variables = {v.name: v for v in _model_space(cfg)}
+    unknown = sorted(set(entry) - {"model", *variables})
     if unknown:
-        raise ValueError(f"{unknown[0]!r}: unknown (a design of a model-file system gives its own model file: "
-                         "name, note, model)")
-    if "model" not in entry:
-        return {}
-    if not isinstance(entry["model"], str):
-        raise ValueError(f"model: expected the path of a model file, got {entry['model']!r}")
-    path = Path(entry["model"])
-    return {"problem": {"model": str(path if path.is_absolute() or folder is None else folder / path)}}
+        raise ValueError(f"{unknown[0]!r}: unknown (a design of this model gives its design variables: "
+                         f"{', '.join(variables) or 'it declares none'}; or its own model file: model)")
+    out: dict[str, dict] = {}
+    if "model" in entry:
+        if not isinstance(entry["model"], str):
+            raise ValueError(f"model: expected the path of a model file, got {entry['model']!r}")
+        path = Path(entry["model"])
+        out["problem"] = {"model": str(path if path.is_absolute() or folder is None else folder / path)}
+    values = {}
+    for name in (k for k in entry if k in variables):
+        v, given = variables[name], entry[name]
+        vals = given if isinstance(given, list) else [given] * v.size
+        if len(vals) != v.size or any(isinstance(x, bool) or not isinstance(x, (int, float)) for x in vals):
+            raise ValueError(f"{name}: expected a number{f' or {v.size} numbers' if v.size > 1 else ''}, got {given!r}")
+        for x, lo, hi in zip(vals, v.lower, v.upper):
+            if not lo <= x <= hi:
+                raise ValueError(f"{name}: {x:g} lies outside its range [{lo:g}, {hi:g}]")
+        values[name] = [float(x) for x in vals] if isinstance(given, list) else float(given)
+    if values:
+        out["model"] = {"design": {**cfg["model"].get("design", {}), **values}}
+    return out
 
 
 MODEL_PLUGIN = Plugin(MODEL_SYSTEM, lambda: {"model": {}}, _model_build,
-                      frozenset({("problem", "model"), ("model", "time"), ("model", "parameters")}),
-                      design=_model_design)
+                      frozenset({("problem", "model"), ("model", "time"), ("model", "parameters"), ("model", "design")}),
+                      design=_model_design, space=_model_space)
 
 
 def plugin_for(system: str) -> Plugin:
@@ -119,7 +152,7 @@ def _resolve_model(problem: dict, base: Path | None) -> None:
     elif system not in (None, MODEL_SYSTEM):
         raise ConfigError(f"problem.model: a model file is the system; give problem.system or problem.model, "
                           f"not both (problem.system = {system!r})")
-    from .model_file import ModelFileError, equations, read  # sympy: only for a model file
+    from .model_file import ModelFileError, identity as model_identity, read  # sympy: only for a model file
     model = problem["model"]
     try:
         if isinstance(model, (str, Path)):
@@ -127,7 +160,7 @@ def _resolve_model(problem: dict, base: Path | None) -> None:
         elif not (isinstance(model, dict) and isinstance(model.get("file"), str)
                   and isinstance(model.get("source"), str)):
             raise ConfigError(f"problem.model: expected the path of a model file, got {model!r}")
-        identity = equations(model["source"], model["file"]).identity
+        identity = model_identity(model["source"], model["file"])
     except ModelFileError as exc:
         raise _config_error(exc) from None
     if "equations" in model and model["equations"] != identity:

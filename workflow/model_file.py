@@ -20,7 +20,9 @@ from types import ModuleType
 from typing import Any, Mapping
 
 from sts_core.description import ProblemDescription
-from sts_core.modelling import Equations, ModelError, declarations, kernel_source, model_description, trace
+from sts_core.modelling import (Declarations, Equations, ModelError, declarations, kernel_source, model_description,
+                                trace, traced)
+from sts_core.modelling.equations import trace_open_loop
 
 
 class ModelFileError(ValueError):
@@ -41,9 +43,9 @@ def read(path: str | Path, base: Path | None = None) -> dict[str, str]:
 
 
 @lru_cache(maxsize=16)
-def equations(source: str, file: str, overrides_json: str = "{}") -> Equations:
-    """The traced equations of a model file's text (``overrides_json``: the configuration's [model]
-    section as canonical JSON), once per process."""
+def declarations_of(source: str, file: str, overrides_json: str = "{}") -> Declarations:
+    """The declarations of a model file's text (``overrides_json``: the configuration's [model] section as
+    canonical JSON), its code run once per process."""
     import json
 
     namespace: dict[str, Any] = {"__name__": "sts_reach_model", "__file__": file}
@@ -58,9 +60,35 @@ def equations(source: str, file: str, overrides_json: str = "{}") -> Equations:
         raise ModelFileError(f"{file}{f':{line}' if line else ''}: running the model file raised "
                              f"{type(exc).__name__}: {exc}") from None
     try:
-        return trace(declarations(namespace, Path(file).stem, json.loads(overrides_json)))
-    except ModelError as exc:  # a configuration's [model] section is named as such, the file otherwise
-        raise ModelFileError(str(exc) if str(exc).startswith("model.") else f"{file}: {exc}") from None
+        return declarations(namespace, Path(file).stem, json.loads(overrides_json))
+    except ModelError as exc:
+        raise _error(exc, file) from None
+
+
+def _error(exc: ModelError, file: str) -> ModelFileError:
+    """A configuration's [model] section is named as such, the file otherwise."""
+    return ModelFileError(str(exc) if str(exc).startswith("model.") else f"{file}: {exc}")
+
+
+@lru_cache(maxsize=16)
+def equations(source: str, file: str, overrides_json: str = "{}") -> Equations:
+    """The traced equations of a model file's text with the configuration's [model] section (its LQR designed
+    when it asks for one), once per process."""
+    try:
+        return traced(declarations_of(source, file, overrides_json))
+    except ModelError as exc:
+        raise _error(exc, file) from None
+
+
+@lru_cache(maxsize=16)
+def identity(source: str, file: str) -> str:
+    """The model's identity (:attr:`sts_core.modelling.Equations.identity`): of its equations and declarations,
+    without designing its LQR (the designed gain is a function of them)."""
+    decl = declarations_of(source, file)
+    try:
+        return (trace_open_loop(decl) if decl.lqr is not None else trace(decl)).identity
+    except ModelError as exc:
+        raise _error(exc, file) from None
 
 
 def _line_in(exc: BaseException, file: str) -> int | None:
@@ -80,9 +108,10 @@ def cache_folder() -> Path:
 
 @lru_cache(maxsize=16)
 def kernels(eq: Equations) -> ModuleType:
-    """The model's numba kernels (:func:`sts_core.modelling.kernel_source`), written once per identity (a
-    new name, then renamed: a reader never sees half a file) and imported."""
-    name = f"sts_reach_model_{eq.identity}"
+    """The model's numba kernels (:func:`sts_core.modelling.kernel_source`), written once per structure (a
+    new name, then renamed: a reader never sees half a file) and imported: the models that differ only in their
+    numbers (the box, the signals, the design variables) share them."""
+    name = f"sts_reach_model_{eq.structure}"
     folder = cache_folder()
     folder.mkdir(parents=True, exist_ok=True)
     path = folder / f"{name}.py"

@@ -1,8 +1,10 @@
 """A model's closed loop as a :class:`~sts_core.system.ParametricSystem` and its problem description.
 
-The NumPy path (``rhs``, ``rhs_and_jacobians``, the static maps) is sympy's lambdify of the traced
-equations; given a module of kernels (:func:`sts_core.modelling.codegen.kernel_source`, imported by the
-caller), the integrator runs compiled (``compiled_stages``, ``compiled_schedule``).
+The NumPy path (``rhs``, ``rhs_and_jacobians``, the static maps, the initial state) evaluates the traced
+equations' programs (:mod:`sts_core.modelling.program`, batched, the solves by ``np.linalg.solve``); given a
+module of kernels (:func:`sts_core.modelling.codegen.kernel_source`, imported by the caller), the integrator
+runs compiled (``compiled_stages``, ``compiled_schedule``). The schedule rows are [t, s..., d...]: the
+signals' values, then the design variables' (:mod:`sts_core.modelling.schedule`).
 """
 
 from __future__ import annotations
@@ -19,11 +21,13 @@ from ..sensitivity import Status, integrate
 from . import schedule as sched_mod
 from .codegen import numpy_function
 from .equations import Equations
+from .program import jacobian_program, numpy_program, value_program
 
 
 @dataclass(frozen=True, eq=False)
 class SymbolicSystem:
-    """ẋ = φ(t, x, p) of a traced model; ``kernels``: its generated module of numba kernels, or None."""
+    """ẋ = φ(t, x, p) of a traced model, from x(t0) = x0(p); ``kernels``: its generated module of numba kernels,
+    or None."""
 
     equations: Equations
     kernels: ModuleType | None = None
@@ -39,27 +43,48 @@ class SymbolicSystem:
 
     @property
     def x0(self) -> np.ndarray:
-        return self.equations.declarations.x0
+        """x(t0) at the nominal parameters."""
+        return self.initial_state(self.equations.declarations.box.nominal[None, :])[0][0]
+
+    def initial_state(self, p: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """x(t0) (n, n_x) and S(t0) = ∂x0/∂p (n, n_x, n_p) of every row of p (n, n_p): the model's x0 and its
+        exact derivative (zero for an initial state given as numbers)."""
+        p = np.atleast_2d(np.asarray(p, dtype=float))
+        v = self._fn("x0", lambda e: value_program(e.p, (), list(e.x0)))(*p.T)
+        J = self._fn("x0_p", lambda e: jacobian_program(e.p, (), list(e.x0), e.p, values=False))(*p.T)
+        n = len(p)
+        return (np.broadcast_to(v, (n, self.n_x)).copy(),
+                np.broadcast_to(J, (n, self.n_x * self.n_p)).reshape(n, self.n_x, self.n_p).copy())
+
+    @cached_property
+    def _constants(self) -> np.ndarray:
+        d = self.equations.declarations
+        return np.array([v for var in d.design if var.kind == "constant" for v in d.value(var.name)], dtype=float)
 
     @cached_property
     def _data(self) -> np.ndarray:
-        return sched_mod.pack(self.equations.declarations.signals)
+        return sched_mod.pack(self.equations.declarations.all_signals, self._constants)
+
+    @property
+    def _row_width(self) -> int:
+        return sched_mod.row_width(self.equations.declarations.all_signals, len(self._constants))
 
     def stage_schedule(self, t: np.ndarray) -> np.ndarray:
-        """Rows [t, s...] at the times t, (n, 1 + n_s) (:mod:`sts_core.modelling.schedule`)."""
-        t = np.ascontiguousarray(np.atleast_1d(t), dtype=float)
-        out = np.empty((t.size, sched_mod.row_width(self.equations.declarations.signals)))
+        """Rows [t, s..., d...] at the times t (any shape, flattened), (n, 1 + n_s + n_d)
+        (:mod:`sts_core.modelling.schedule`)."""
+        t = np.ascontiguousarray(np.ravel(t), dtype=float)
+        out = np.empty((t.size, self._row_width))
         sched_mod.rows(t, self._data, out)
         return out
 
     def schedule(self, t: np.ndarray) -> tuple[np.ndarray, ...]:
-        """(t, s_0, s_1, ...) at an array of times, each with the time axis in front."""
+        """(t, s_0, ..., d_0, ...) at an array of times, each with the time axis in front."""
         rows = self.stage_schedule(t)
         return tuple(rows[:, j].reshape(np.shape(t)) for j in range(rows.shape[1]))
 
-    def _fn(self, name: str, exprs_of) -> Any:
+    def _fn(self, name: str, program_of) -> Any:
         if name not in self._fns:
-            self._fns[name] = numpy_function(self.equations, exprs_of(self.equations))
+            self._fns[name] = numpy_program(program_of(self.equations))
         return self._fns[name]
 
     def _args(self, sched, x: np.ndarray, p: np.ndarray) -> tuple:
@@ -67,15 +92,16 @@ class SymbolicSystem:
 
     def rhs(self, sched, x: np.ndarray, p: np.ndarray) -> np.ndarray:
         """φ(t, x, p) for a batch x (n, n_x), p (n, n_p) at one time slice of the schedule."""
-        return self._fn("phi", lambda e: list(e.phi))(*self._args(sched, x, p))
+        return self._fn("phi", lambda e: e.values(list(e.phi)))(*self._args(sched, x, p))
 
     def rhs_and_jacobians(self, sched, x: np.ndarray, p: np.ndarray):
-        """φ, ∂φ/∂x (n, n_x, n_x), ∂φ/∂p (n, n_x, n_p), exact (`eq:sensitivity system`)."""
+        """φ, dφ/dx (n, n_x, n_x), dφ/dp (n, n_x, n_p), exact (`eq:sensitivity system`)."""
         n, n_x, n_p = len(x), self.n_x, self.n_p
-        v = self._fn("phi_jac", lambda e: list(e.phi) + list(e.derived["phi_x"]) + list(e.derived["phi_p"]))(
-            *self._args(sched, x, p))
-        v = np.broadcast_to(v, (n, v.shape[-1]))
-        return v[:, :n_x], v[:, n_x:n_x + n_x * n_x].reshape(n, n_x, n_x), v[:, n_x + n_x * n_x:].reshape(n, n_x, n_p)
+        args = self._args(sched, x, p)
+        f = np.broadcast_to(self._fn("phi", lambda e: e.values(list(e.phi)))(*args), (n, n_x))  # as rhs: the same bits
+        v = self._fn("jac", lambda e: e.jacobian(list(e.phi), (*e.x, *e.p), values=False))(*args)
+        J = np.broadcast_to(v, (n, v.shape[-1])).reshape(n, n_x, n_x + n_p)
+        return f, J[:, :, :n_x], J[:, :, n_x:]
 
     @property
     def compiled_stages(self):
@@ -86,16 +112,19 @@ class SymbolicSystem:
 
         from ..sensitivity import STAGE_RHS
 
-        if "stages" not in self._fns:
-            self._fns["stages"] = (cfunc(STAGE_RHS, cache=True)(self.kernels.stage_rhs),
-                                   cfunc(STAGE_RHS, cache=True)(self.kernels.stage_sensitivity_rhs))
-        return self._fns["stages"]
+        # on the module: every system of the same structure (another box, other design values) shares them
+        stages = getattr(self.kernels, "_compiled_stages", None)
+        if stages is None:
+            stages = (cfunc(STAGE_RHS, cache=True)(self.kernels.stage_rhs),
+                      cfunc(STAGE_RHS, cache=True)(self.kernels.stage_sensitivity_rhs))
+            self.kernels._compiled_stages = stages
+        return stages
 
     @property
     def compiled_schedule(self):
         if self.kernels is None:
             return None
-        return sched_mod.callback(), self._data, sched_mod.row_width(self.equations.declarations.signals)
+        return sched_mod.callback(), self._data, self._row_width
 
 
 @dataclass(frozen=True, eq=False)
@@ -112,29 +141,34 @@ class _Maps:
     def _args(self, x: np.ndarray, p: np.ndarray) -> tuple:
         return self.system._args(self._sched, x, np.asarray(p)[:, None, :])
 
-    def _matrix(self, name: str, x, p, rows: int, cols: int) -> np.ndarray:
-        v = self.system._fn(name, lambda e: list(e.derived[name]))(*self._args(x, p))
-        return np.broadcast_to(v, x.shape[:2] + (rows * cols,)).reshape(x.shape[:2] + (rows, cols))
+    def _value(self, name: str, x, p) -> np.ndarray:
+        v = self.system._fn(name, lambda e: e.values(list(getattr(e, name))))(*self._args(x, p))
+        return np.broadcast_to(v, x.shape[:2] + (v.shape[-1],)).copy()
+
+    def _sensitivity(self, name: str, x, S_x, p) -> np.ndarray:
+        """S^v = dv/dx S^x + dv/dp of the column ``name`` (ζ or u)."""
+        e = self.system.equations
+        n_v, n_x, n_p = len(getattr(e, name)), self.system.n_x, self.system.n_p
+        v = self.system._fn(f"{name}_jac", lambda e: e.jacobian(list(getattr(e, name)), (*e.x, *e.p), values=False))(
+            *self._args(x, p))
+        J = np.broadcast_to(v, x.shape[:2] + (v.shape[-1],)).reshape(x.shape[:2] + (n_v, n_x + n_p))
+        return J[..., :n_x] @ S_x + J[..., n_x:]
 
     def outputs(self, x: np.ndarray, p: np.ndarray) -> np.ndarray:
         """y = ζ(t, x, K(t, x, p), p) (`eq:static system y`), (k, T, n_y)."""
-        v = self.system._fn("zeta", lambda e: list(e.zeta))(*self._args(x, p))
-        return np.broadcast_to(v, x.shape[:2] + (v.shape[-1],)).copy()
+        return self._value("zeta", x, p)
 
     def inputs(self, x: np.ndarray, p: np.ndarray) -> np.ndarray:
         """u = K(t, x, p) (`eq:static system u`), (k, T, n_u)."""
-        v = self.system._fn("u", lambda e: list(e.u))(*self._args(x, p))
-        return np.broadcast_to(v, x.shape[:2] + (v.shape[-1],)).copy()
+        return self._value("u", x, p)
 
     def output_sensitivity(self, x: np.ndarray, S_x: np.ndarray, p: np.ndarray) -> np.ndarray:
-        """S^y = ∂ζ/∂x S^x + ∂ζ/∂p (`eq:sensitivity y`), (k, T, n_y, n_p)."""
-        n_y, n_x, n_p = len(self.system.equations.zeta), self.system.n_x, self.system.n_p
-        return self._matrix("zeta_x", x, p, n_y, n_x) @ S_x + self._matrix("zeta_p", x, p, n_y, n_p)
+        """S^y = dζ/dx S^x + dζ/dp (`eq:sensitivity y`), (k, T, n_y, n_p)."""
+        return self._sensitivity("zeta", x, S_x, p)
 
     def input_sensitivity(self, x: np.ndarray, S_x: np.ndarray, p: np.ndarray) -> np.ndarray:
-        """S^u = ∂K/∂x S^x + ∂K/∂p (`eq:sensitivity u reduced`), (k, T, n_u, n_p)."""
-        n_u, n_x, n_p = len(self.system.equations.u), self.system.n_x, self.system.n_p
-        return self._matrix("u_x", x, p, n_u, n_x) @ S_x + self._matrix("u_p", x, p, n_u, n_p)
+        """S^u = dK/dx S^x + dK/dp (`eq:sensitivity u reduced`), (k, T, n_u, n_p)."""
+        return self._sensitivity("u", x, S_x, p)
 
 
 def model_description(eq: Equations, kernels: ModuleType | None = None, rtol: float = 1e-8,
@@ -155,3 +189,6 @@ def model_description(eq: Equations, kernels: ModuleType | None = None, rtol: fl
         input_map=maps.inputs, input_sensitivity=maps.input_sensitivity,
         reference={"x_hat": sol.x[0], "y_hat": maps.outputs(sol.x, nominal)[0], "u_hat": maps.inputs(sol.x, nominal)[0]},
         claims=None, requirements=d.requirements, rtol=rtol, atol=atol)
+
+
+__all__ = ["SymbolicSystem", "model_description", "numpy_function"]

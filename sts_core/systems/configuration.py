@@ -26,7 +26,10 @@ class Plugin:
     ``build(cfg) -> ProblemDescription`` from the whole validated configuration (raising ConfigError
     naming the key). ``optional``: (section, key) allowed without a default. ``design``: for
     ``sts-reach compare``, a pool entry → overrides of this plug-in's sections ({section: {key: value}}),
-    raising ValueError("key: why"); ``generate``: [generate] → pool entries."""
+    raising ValueError("key: why"); ``generate``: [generate] → pool entries; ``space``: for ``sts-reach tune``,
+    the system's design variables (:class:`~sts_core.modelling.declarations.DesignVariable`, which its pool entries
+    take by name) from the configuration; ``references``: the designs a search is measured against, the first
+    its baseline (pool entries; default: the nominal design)."""
 
     name: str
     defaults: Callable[[], dict[str, dict]]
@@ -34,6 +37,8 @@ class Plugin:
     optional: frozenset[tuple[str, str]] = frozenset()
     design: Callable[[dict, dict, Path | None], dict[str, dict]] | None = None
     generate: Callable[[dict], list[dict]] | None = None
+    space: Callable[[dict], tuple] | None = None
+    references: Callable[[dict], list[dict]] = lambda cfg: [{"name": "nominal"}]
 
 
 def read_toml(package: str, name: str) -> dict[str, Any]:

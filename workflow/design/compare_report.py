@@ -119,6 +119,10 @@ def _fmt(v: float, digits: int = 4) -> str:
 
 def _scale_text(summary: dict[str, Any]) -> str:
     how, base = summary["normalise"], summary["baseline"]
+    margins = any(m.get("requirement") for m in summary["metrics"])
+    if how == "baseline" and margins:
+        return (f"each worst-case deviation divided by the baseline design's ({base}: 1 in it), each requirement's "
+                f"shortfall by the magnitude of {base}'s (−1 where {base} satisfies it with room, +1 where it does not)")
     if how == "baseline":
         return f"each metric divided by the baseline design's ({base}), so that {base} scores 1"
     if how == "best":
@@ -167,13 +171,18 @@ def comparison_markdown(summary: dict[str, Any], description) -> str:
                  f"(p = {_fmt(sp['p_value'], 2)}, {sp['n']} designs).")
     lines += ["", "## Ranking", "",
               f"Score: the {'weighted mean' if summary['combine'] == 'sum' else 'weighted max'} of the metrics, "
-              f"{_scale_text(summary)}. Metrics: worst-case deviation from the reference, read off the final bounds.", ""]
+              f"{_scale_text(summary)}. Metrics: " + ("worst-case deviations from the reference and " if any(
+                  not m.get("requirement") for m in summary["metrics"]) and any(
+                  m.get("requirement") for m in summary["metrics"]) else "") + (
+                  "requirements' shortfalls (the negated margin of the bounds: below 0, the bounds satisfy it)"
+                  if any(m.get("requirement") for m in summary["metrics"]) else "worst-case deviation from the reference")
+              + ", read off the final bounds.", ""]
     heads = []
     units = summary.get("requirement_units", {})
     for m in summary["metrics"]:
         _, unit = _display(m, description, units)
-        heads.append(f"{m['name']} [{unit}]" if not m.get("requirement") else f"{m['name']}: shortfall of "
-                     f"{m['requirement']!r} [{unit}]")
+        shortfall = m.get("requirement") and m["name"] != f"shortfall of {m['requirement']}"
+        heads.append(f"{m['name']} (shortfall of {m['requirement']!r}) [{unit}]" if shortfall else f"{m['name']} [{unit}]")
     lines.append("| rank | design | score | " + " | ".join(heads) + " | MC rank | confirmed | ε | Pareto |")
     lines.append("|---" * (7 + len(heads)) + "|")
     for r in rows:

@@ -174,6 +174,15 @@ def _metrics(where: str, raw: Any, description, requirements: tuple = ()) -> tup
     return tuple(out)
 
 
+def default_metrics(config: RunConfig) -> tuple[Metric, ...]:
+    """The metrics of a pool that names none, for a system other than the paper's: each requirement's
+    shortfall when the run has requirements, else each state's worst-case deviation over the horizon."""
+    if config.requirements:
+        return tuple(Metric(f"shortfall of {r.name}", "", (), requirement=r.name, group="requirements")
+                     for r in config.requirements)
+    return tuple(Metric(f"{n} over the horizon", "x", (n,), group="states") for n in config.description.states.names)
+
+
 def _generated(where: str, gen: Any, generate) -> list[dict]:
     if not isinstance(gen, dict):
         raise PoolError(f"{where}: generate: expected a [generate] table")
@@ -221,8 +230,10 @@ def _design(where: str, label: str, entry: Any, seen: dict, keys: dict, plugin, 
                 merged[section].pop(key, None)
             else:
                 merged[section][key] = value
-    try:
-        config, error = RunConfig.from_dict(merged, describe=describe), None
+    try:  # its keys only: the problem of each design is built once every design's keys are good
+        config, error = RunConfig.from_dict(merged, describe=False), None
+    except ConfigError as exc:
+        raise PoolError("\n".join(f"{at}: {line}" for line in str(exc).splitlines())) from None
     except Exception as exc:  # the design's problem cannot be built: a failed design, not an input mistake
         config, error = None, f"{type(exc).__name__}: {exc}"
     design = Design(name, dict(entry), config, error)
@@ -230,6 +241,18 @@ def _design(where: str, label: str, entry: Any, seen: dict, keys: dict, plugin, 
         raise PoolError(f"{at}: the same controller as {keys[design.key]}: give it once (one name per "
                         "configuration)")
     keys[design.key] = f"{label} ({name!r})"
+    return design
+
+
+def _described(design: Design) -> Design:
+    """The design with its problem built (the description, the requirements), or failed with the reason."""
+    if design.config is None:
+        return design
+    try:
+        design.config.description
+        design.config.requirements
+    except Exception as exc:  # a Riccati solve, a motion plan, a model's LQR that fails: data, not a mistake
+        return Design(design.name, design.entry, None, f"{type(exc).__name__}: {exc}")
     return design
 
 
@@ -283,10 +306,15 @@ def pool_from_tables(raw: dict, where: str, folder: Path | None = None, base: Ru
     parallel = known.get("parallel_designs", 4)
     if parallel < 1:
         errors.append(f"{where}: compare.parallel_designs: must be at least 1, got {parallel}")
-    # no [[metric]]: the shipped pool's (the STS system's tracking and shoulder loads)
+    # no [[metric]]: the shipped pool's for the STS system (tracking and shoulder loads), else the system's own
     try:
-        metrics = _metrics(where if "metric" in raw else "the default pool", raw["metric"] if "metric" in raw else
-                           _read_toml(None)[0]["metric"], shared.description, shared.requirements)
+        if "metric" in raw:
+            metrics = _metrics(where, raw["metric"], shared.description, shared.requirements)
+        elif shared.system == "sts":
+            metrics = _metrics("the default pool", _read_toml(None)[0]["metric"], shared.description,
+                               shared.requirements)
+        else:
+            metrics = default_metrics(shared)
     except PoolError as exc:
         errors.append(str(exc))
 
@@ -314,6 +342,8 @@ def pool_from_tables(raw: dict, where: str, folder: Path | None = None, base: Ru
         designs.append(design)
     if errors:
         raise PoolError("\n".join(errors))
+    if describe:  # each design's problem (for STS its Riccati solve): one that cannot be built is a failed design
+        designs = [_described(d) for d in designs]
     baseline = cmp.get("baseline", designs[0].name)
     if baseline not in seen:
         raise PoolError(f"{where}: compare.baseline: no design is named {baseline!r}")

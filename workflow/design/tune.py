@@ -1,25 +1,28 @@
-"""``sts-reach tune``: a search over the LQR's weights for the most robust controller by its reachable set,
-screened cheaply and confirmed in full.
+"""``sts-reach tune``: a search over a system's design variables for the most robust controller by its
+reachable set, screened cheaply and confirmed in full.
 
-The search space is a box of log-uniform factors of the diagonal weights of Q, R and S (and W_u of the
-allocation, optionally) over the shared run configuration's (the paper's); ``budget.designs`` points of a
-scrambled Sobol' sequence in it (nested: a larger budget keeps the first points) are the designs.
+The search space is a box of the system's design variables (its plug-in's ``space``: for the STS system one
+factor per diagonal entry of the LQR's Q, R and S, and W_u of the allocation; for a model file its ``design``
+constants and, with the LQR designed by the tool, its Q_scale, R_scale and S_scale), each range log-uniform
+(positive ranges, by default) or uniform; ``budget.designs`` points of a scrambled Sobol' sequence in it
+(nested: a larger budget keeps the first points) are the designs, measured against the system's reference
+designs (the paper's and the authors' TCST controller for STS; the nominal design of a model file).
 
 - **Screen**: every design at ``fidelity.screen`` samples of P_b, the sampled bounds and Proposition 1
   only (no validation set, corners, refinement or sensitivity analysis), scored as ``sts-reach compare``
-  scores (its metrics, normalised by the paper's design at the same fidelity).
+  scores (its metrics, normalised by the baseline design's at the same fidelity).
 - **Promote**: successive halving: the best ``fidelity.keep`` of them re-analysed at each of
   ``fidelity.rungs`` sample counts, and cut again.
 - **Local search** (``local.evaluations`` > 0): Nelder–Mead in the log-factors from the best promoted
   design, at the screen's fidelity.
-- **Confirm**: the best ``fidelity.finalists``, beside the paper's design and the authors' TCST controller
-  (always), with the shared run configuration: 500 + 500 samples, the corners, the refinement and the
+- **Confirm**: the best ``fidelity.finalists``, beside the reference designs (always), with the shared run
+  configuration: 500 + 500 samples, the corners, the refinement and the
   holdout bound — the analysis of ``sts-reach run`` — ranked as ``sts-reach compare`` ranks.
 
 Every evaluation is a design of the comparison's store layout (``designs/<configuration hash>``): each
 stage's integrations go to the cluster as one batch, a killed search resumes where it stopped, and a
-larger budget computes the new designs only. The store's root groups: ``screen`` (every design: its
-factors and its score at each stage) and, from the confirmation, ``bounds``, ``hull`` and ``ranking``.
+larger budget computes the new designs only. The store's root groups: ``screen`` (every design: its design
+variables' values and its score at each stage) and, from the confirmation, ``bounds``, ``hull`` and ``ranking``.
 """
 
 from __future__ import annotations
@@ -30,7 +33,6 @@ import math
 import time
 import tomllib
 from dataclasses import dataclass, field
-from functools import lru_cache
 from importlib import resources
 from pathlib import Path
 from typing import Any, Callable
@@ -49,32 +51,46 @@ SEARCH_FILE = "data/search.toml"
 TUNE_KIND = "sts-reach tune"
 ROOT_GROUPS = ("screen", "bounds", "hull", "ranking")
 TOP_KEYS = ("space", "budget", "fidelity", "local", "run", "metric", "compare")
-WEIGHTS = {"Q_scale": 6, "R_scale": 4, "S_scale": 6, "input_weights": 4}
-REFERENCES = ({"name": "paper"}, {"name": "authors TCST", "gain": "authors-tcst"})
 SCREEN = {"sampling": {"validation_samples": 0, "corners": False}, "falsification": {"enabled": False},
           "trust": {"convergence": False}, "sensitivity": {"enabled": False}}
+SCALES = ("log", "linear")
 
 
 class SearchError(PoolError):
     """A search file is not valid: the message names the key."""
 
 
-def _paper_input_weights() -> np.ndarray:
-    """W_u of the paper's allocation (the STS system's default), which ``input_weights`` factors scale."""
-    return np.array(_paper_input_weights_read())
+@dataclass(frozen=True)
+class Dimension:
+    """One searched entry of a design variable (:class:`~sts_core.modelling.declarations.DesignVariable`): its
+    range in the variable's own units, sampled log-uniformly or uniformly."""
 
+    variable: str
+    index: int
+    size: int
+    low: float
+    high: float
+    scale: str
 
-@lru_cache(maxsize=1)
-def _paper_input_weights_read() -> tuple[float, ...]:  # the defaults' file read once, not once a design (0.7 ms)
-    return tuple(float(w) for w in plugin_for("sts").defaults()["lqr"]["input_weights"])
+    @property
+    def label(self) -> str:
+        return self.variable if self.size == 1 else f"{self.variable}[{self.index}]"
+
+    def value(self, u: float) -> float:
+        """The value at u ∈ [0, 1)."""
+        if self.scale == "log":
+            return float(10 ** (math.log10(self.low) + (math.log10(self.high) - math.log10(self.low)) * u))
+        return float(self.low + (self.high - self.low) * u)
 
 
 @dataclass(frozen=True)
 class Search:
-    """A validated search: the space (weight → per-entry log10 ranges), the budget, the fidelity ladder,
-    the local search, and the pool tables (run, metrics, compare) every stage shares."""
+    """A validated search: the space (``space``, as given; ``dimensions`` once resolved against the system's
+    design variables, with the ``references`` every stage is measured against, the first its baseline), the
+    budget, the fidelity ladder, the local search, and the pool tables (run, metrics, compare) every stage
+    shares."""
 
-    space: dict[str, np.ndarray]  # "Q_scale" → (n, 2) log10 ranges
+    space: dict
     designs: int
     seed: int
     screen: int
@@ -85,54 +101,132 @@ class Search:
     tables: dict  # the pool's [run], [[metric]] and [compare]
     source: str = ""
     folder: Path | None = None
+    dimensions: tuple[Dimension, ...] = ()
+    references: tuple[dict, ...] = ()
+    nominal: dict = field(default_factory=dict)  # each searched variable's nominal value (the baseline's)
 
     @property
-    def weight_names(self) -> list[str]:
-        """One name per searched factor: Q0 … Q5, R0 … R3, S0 … S5, W0 … W3."""
-        prefix = {"Q_scale": "Q", "R_scale": "R", "S_scale": "S", "input_weights": "W"}
-        return [f"{prefix[k]}{j}" for k, r in self.space.items() for j in range(len(r))]
+    def labels(self) -> list[str]:
+        """One name per searched entry: ``KP``; ``Q_scale[0]`` … for a variable of several entries."""
+        return [d.label for d in self.dimensions]
+
+    @property
+    def reference_names(self) -> tuple[str, ...]:
+        return tuple(r["name"] for r in self.references)
 
     def points(self, n: int | None = None) -> np.ndarray:
         """The first ``n`` (default: the budget) points of the scrambled Sobol' sequence, in [0, 1)^d."""
         from scipy.stats import qmc
 
         n = self.designs if n is None else n
-        d = len(self.weight_names)
+        d = len(self.dimensions)
         m = max(0, math.ceil(math.log2(max(n, 1))))
         return qmc.Sobol(d=d, scramble=True, rng=np.random.default_rng(self.seed)).random_base2(m)[:n]
 
     def entry(self, u: np.ndarray, name: str) -> dict:
-        """The pool entry of the point u (log-uniform factors in the space's ranges)."""
-        entry, k = {"name": name}, 0
-        for key, ranges in self.space.items():
-            lo, hi = ranges[:, 0], ranges[:, 1]
-            factors = 10 ** (lo + (hi - lo) * u[k:k + len(ranges)])
-            if key == "input_weights":  # W_u itself, scaled from the paper's
-                entry[key] = (factors * _paper_input_weights()).tolist()
+        """The pool entry of the point u: each searched variable's value (a list for one of several entries)."""
+        entry: dict[str, Any] = {"name": name}
+        for dim, x in zip(self.dimensions, u):
+            value = dim.value(x)
+            if dim.size == 1:
+                entry[dim.variable] = value
             else:
-                entry[key] = factors.tolist()
-            k += len(ranges)
+                entry.setdefault(dim.variable, []).append(value)
         return entry
 
+    def values(self, entry: dict) -> list[float]:
+        """The searched values of a pool entry, in the order of :attr:`labels` (NaN for a variable it leaves out)."""
+        out = []
+        for dim in self.dimensions:
+            v = entry.get(dim.variable, np.nan)
+            out.append(float(v[dim.index] if isinstance(v, list) else v))
+        return out
 
-def _ranges(key: str, value: Any, n: int, where: str) -> np.ndarray:
+
+def _ranges(key: str, value: Any, n: int, where: str) -> list[tuple[float, float]]:
     pairs = [value] * n if (isinstance(value, list) and len(value) == 2 and
                             all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in value)) else value
     if not isinstance(pairs, list) or len(pairs) != n:
-        raise SearchError(f"{where}: space.{key}: expected [low, high] or {n} such pairs, got {value!r}")
+        raise SearchError(f"{where}: space.{key}: expected [low, high]" + (f" or {n} such pairs" if n > 1 else "")
+                          + f", got {value!r}")
     out = []
     for j, r in enumerate(pairs):
+        at = f"{where}: space.{key}" + (f"[{j}]" if n > 1 else "")
         if not (isinstance(r, list) and len(r) == 2 and all(isinstance(v, (int, float)) and not isinstance(v, bool)
                                                           for v in r)):
-            raise SearchError(f"{where}: space.{key}[{j}]: expected [low, high], got {r!r}")
+            raise SearchError(f"{at}: expected [low, high], got {r!r}")
         lo, hi = float(r[0]), float(r[1])
-        if not (math.isfinite(lo) and math.isfinite(hi)) or lo <= 0 or hi <= 0:
-            raise SearchError(f"{where}: space.{key}[{j}]: the factors must be positive and finite (a weight is "
-                              f"positive), got {r!r}")
+        if not (math.isfinite(lo) and math.isfinite(hi)):
+            raise SearchError(f"{at}: the range must be finite, got {r!r}")
         if lo >= hi:
-            raise SearchError(f"{where}: space.{key}[{j}]: an empty range [{lo:g}, {hi:g}] (low must be below high)")
-        out.append((math.log10(lo), math.log10(hi)))
-    return np.array(out)
+            raise SearchError(f"{at}: an empty range [{lo:g}, {hi:g}] (low must be below high)")
+        out.append((lo, hi))
+    return out
+
+
+def resolve_search(search: Search, base: RunConfig | None = None, overrides: dict | None = None) -> Search:
+    """``search`` with its space checked against the system's design variables (the plug-in's ``space``) and
+    its reference designs: every mistake of the space at once, each its own line naming the key."""
+    from dataclasses import replace
+
+    run = copy.deepcopy(base.data if isinstance(base, RunConfig) else {})
+    for section, table in search.tables.get("run", {}).items():
+        if not isinstance(table, dict):
+            raise SearchError(f"{search.source}: run.{section}: expected a table")
+        run.setdefault(section, {}).update(table)
+    try:
+        shared = RunConfig.from_dict(run, describe=False, **(overrides or {}))
+    except ConfigError as exc:
+        raise SearchError("\n".join(f"{search.source}: run.{line}" for line in str(exc).splitlines())) from None
+    plugin = plugin_for(shared.system)
+    variables = {v.name: v for v in (plugin.space(shared.data) if plugin.space is not None else ())}
+    where, raw = search.source, dict(search.space)
+    default_scale = raw.pop("scale", None)
+    errors = []
+    if default_scale is not None and default_scale not in SCALES:
+        errors.append(f"{where}: space.scale: expected \"log\" or \"linear\", got {default_scale!r}")
+    for key in raw:
+        if key not in variables:
+            errors.append(f"{where}: space.{key}: unknown (the system's design variables: "
+                          f"{', '.join(variables) or 'none'})")
+    if not raw and not errors:
+        errors.append(f"{where}: space: give the range of at least one of the system's design variables "
+                      f"({', '.join(variables) or 'it declares none'})")
+    dims = []
+    for key, value in raw.items():
+        if key not in variables:
+            continue
+        var, scale = variables[key], default_scale
+        if isinstance(value, dict):
+            extra = sorted(set(value) - {"range", "scale"})
+            if extra or "range" not in value:
+                errors.append(f"{where}: space.{key}: expected [low, high] or {{ range = [low, high], scale = "
+                              f"\"log\" | \"linear\" }}, got {value!r}")
+                continue
+            scale, value = value.get("scale", scale), value["range"]
+            if scale not in SCALES:
+                errors.append(f"{where}: space.{key}.scale: expected \"log\" or \"linear\", got {scale!r}")
+                continue
+        try:
+            ranges = _ranges(key, value, var.size, where)
+        except SearchError as exc:
+            errors.append(str(exc))
+            continue
+        for j, (lo, hi) in enumerate(ranges):
+            how = scale or ("log" if lo > 0 else "linear")
+            at = f"{where}: space.{key}" + (f"[{j}]" if var.size > 1 else "")
+            if how == "log" and lo <= 0:
+                errors.append(f"{at}: a log-uniform range must be positive, got [{lo:g}, {hi:g}] "
+                              "(a weight is positive; or scale = \"linear\")")
+            elif var.kind == "lqr" and lo <= 0:
+                errors.append(f"{at}: the factors must be positive and finite (a weight is positive), got "
+                              f"[{lo:g}, {hi:g}]")
+            else:
+                dims.append(Dimension(key, j, var.size, lo, hi, how))
+    if errors:
+        raise SearchError("\n".join(errors))
+    nominal = {k: (list(variables[k].nominal) if variables[k].size > 1 else variables[k].nominal[0]) for k in raw}
+    return replace(search, dimensions=tuple(dims), references=tuple(plugin.references(shared.data)), nominal=nominal)
 
 
 def _integer(table: dict, section: str, key: str, default: int, minimum: int, where: str) -> int:
@@ -150,13 +244,7 @@ def search_from_tables(raw: dict, where: str = "the search", folder: Path | None
     for key in ("space", "budget", "fidelity", "local", "run", "compare"):
         if key in raw and not isinstance(raw[key], dict):
             raise SearchError(f"{where}: {key}: expected a [{key}] table, got {raw[key]!r}")
-    space_raw = raw.get("space", {})
-    bad = sorted(set(space_raw) - set(WEIGHTS))
-    if bad:
-        raise SearchError(f"{where}: space.{bad[0]}: unknown (known: {', '.join(WEIGHTS)})")
-    if not space_raw:
-        raise SearchError(f"{where}: space: give the range of at least one of {', '.join(WEIGHTS)}")
-    space = {k: _ranges(k, space_raw[k], WEIGHTS[k], where) for k in WEIGHTS if k in space_raw}
+    space = copy.deepcopy(raw.get("space", {}))  # checked against the system's design variables: resolve_search
     budget, fidelity, local = raw.get("budget", {}), raw.get("fidelity", {}), raw.get("local", {})
     for section, table, keys in (("budget", budget, ("designs", "seed")),
                                  ("fidelity", fidelity, ("screen", "rungs", "keep", "finalists")),
@@ -202,10 +290,12 @@ class TuneRecord:
     scores: dict[str, float] = field(default_factory=dict)  # the confirmed scores (NaN: failed)
     confirmed: dict[str, bool] = field(default_factory=dict)  # the confirmed designs' bounds hold every known one
 
+    references: tuple[str, ...] = ()
+
     @property
     def best(self) -> str:
         """The best confirmed searched design against the references, as one phrase."""
-        refs = [r["name"] for r in REFERENCES]
+        refs = self.references
         ok = [n for n in self.finalists if np.isfinite(self.scores.get(n, np.nan))]
         if not ok:
             return "none"
@@ -223,7 +313,7 @@ def _stage_pool(search: Search, entries: list[dict], run: dict, base: RunConfig 
     for section, table in run.items():
         shared.setdefault(section, {}).update(table)
     tables["design"] = entries
-    tables.setdefault("compare", {})["baseline"] = "paper"
+    tables.setdefault("compare", {})["baseline"] = search.reference_names[0]
     return pool_from_tables(tables, search.source, search.folder, base, overrides, describe=describe)
 
 
@@ -255,17 +345,29 @@ def _best(score: dict[str, float], k: int, exclude: tuple[str, ...] = ()) -> lis
     return [n for _, n in ok[:k]]
 
 
+def check_search(search: Search, base: RunConfig | None = None, overrides: dict | None = None) -> Pool:
+    """Every design of the search's screen made as the search makes them (each mistake a SearchError or
+    PoolError naming the design and the key), and nothing computed: the screen's pool."""
+    if not search.dimensions:
+        search = resolve_search(search, base, overrides)
+    _stage_pool(search, list(search.references), SCREEN, base, overrides)
+    entries = [search.entry(u, f"d{k:04d}") for k, u in enumerate(search.points())]
+    fidelity = {**SCREEN, "sampling": {**SCREEN["sampling"], "samples": search.screen}}
+    return _stage_pool(search, [*search.references, *entries], fidelity, base, overrides)
+
+
 def run_tune(search: Search, path: str | Path, executor, log: Callable[[str], None] = print, quiet_executor=None,
              base: RunConfig | None = None, overrides: dict | None = None) -> TuneRecord:
     """The search of the module docstring into the store at ``path`` (resumed where it stopped)."""
-    record = TuneRecord()
-    refs = tuple(r["name"] for r in REFERENCES)
+    if not search.dimensions:
+        search = resolve_search(search, base, overrides)
+    references = search.references
+    refs = search.reference_names
+    record = TuneRecord(references=refs)
     entries = {f"d{k:04d}": search.entry(u, f"d{k:04d}") for k, u in enumerate(search.points())}
     # every mistake before the store exists: the [run] section as the confirmation takes it (the screen's
     # fidelity overrides its sample counts), then every design
-    _stage_pool(search, list(REFERENCES), SCREEN, base, overrides)
-    fidelity = {**SCREEN, "sampling": {**SCREEN["sampling"], "samples": search.screen}}
-    screen = _stage_pool(search, [*REFERENCES, *entries.values()], fidelity, base, overrides)
+    screen = check_search(search, base, overrides)
     root = open_comparison(path, kind=TUNE_KIND)
     with RunLock(root):
         score = _evaluate(screen, root, executor, log, f"screen (N = {search.screen})", record)
@@ -273,13 +375,13 @@ def run_tune(search: Search, path: str | Path, executor, log: Callable[[str], No
         for n in search.rungs:
             alive = alive[:max(search.finalists, math.ceil(search.keep * len(alive)))]
             fidelity = {**SCREEN, "sampling": {**SCREEN["sampling"], "samples": n}}
-            score = _evaluate(_stage_pool(search, [*REFERENCES, *(entries[a] for a in alive)], fidelity, base,
+            score = _evaluate(_stage_pool(search, [*references, *(entries[a] for a in alive)], fidelity, base,
                                           overrides), root, executor, log, f"rung (N = {n})", record)
             alive = _best(score, len(alive), refs)
         if search.local:
             alive = _local_search(search, entries, alive, root, executor, log, quiet_executor, record, base, overrides)
         record.finalists = alive[:search.finalists]
-        confirm = _stage_pool(search, [*REFERENCES, *(entries[a] for a in record.finalists)], {}, base, overrides,
+        confirm = _stage_pool(search, [*references, *(entries[a] for a in record.finalists)], {}, base, overrides,
                               describe=True)
         record.confirm = ComparisonRecord()
         start = time.perf_counter()
@@ -299,7 +401,7 @@ def run_tune(search: Search, path: str | Path, executor, log: Callable[[str], No
 def _local_search(search: Search, entries: dict[str, dict], alive: list[str], root: Path, executor, log, quiet,
                   record: TuneRecord, base, overrides) -> list[str]:
     """Nelder–Mead over the unit cube of the search (log-factors) from the best design so far, each evaluation a
-    design at the screen's fidelity (its score normalised by the paper's there, which the screen computed);
+    design at the screen's fidelity (its score normalised by the baseline's there, which the screen computed);
     the designs it finds join the ranking by that score."""
     from scipy.optimize import minimize
 
@@ -319,7 +421,7 @@ def _local_search(search: Search, entries: dict[str, dict], alive: list[str], ro
             return 1e9
         name = f"nm{len(found):03d}"
         entries[name] = search.entry(u, name)
-        score = _evaluate(_stage_pool(search, [REFERENCES[0], entries[name]], fidelity, base, overrides), root,
+        score = _evaluate(_stage_pool(search, [search.references[0], entries[name]], fidelity, base, overrides), root,
                           quiet or executor, lambda m: None, f"local search {name}", record)[name]
         found[name] = float(score)
         seen[tuple(u)] = float(score) if np.isfinite(score) else 1e9
@@ -355,27 +457,24 @@ def _write_screen(search: Search, entries: dict[str, dict], record: TuneRecord, 
     not evaluated there) and their metric groups' scores at the screen."""
     import xarray as xr
 
-    names = [r["name"] for r in REFERENCES] + list(entries)
-    weights = np.full((len(names), len(search.weight_names)), np.nan)
-    weights[0] = 1.0  # the paper's design: every factor 1 (the authors' TCST gain is no point of the space)
-    for i, n in enumerate(names[len(REFERENCES):], start=len(REFERENCES)):
-        row = []
-        for key in search.space:
-            v = np.asarray(entries[n][key], dtype=float)
-            row += list(v / _paper_input_weights() if key == "input_weights" else v)
-        weights[i] = row
+    references = search.references
+    names = [r["name"] for r in references] + list(entries)
+    values = np.full((len(names), len(search.labels)), np.nan)
+    values[0] = search.values({"name": names[0], **search.nominal})  # the baseline: the nominal design
+    for i, n in enumerate(names[len(references):], start=len(references)):
+        values[i] = search.values(entries[n])
     stages = [s for s in record.stages if not s.startswith("local search")] + ["confirm"]
     score = np.full((len(names), len(stages)), np.nan)
     for name, info in record.stages.items():
         j = stages.index(name) if name in stages else 0  # a local search's designs: at the screen's fidelity
         for n, v in info["score"].items():
-            if n in names and v is not None and (name in stages or n != REFERENCES[0]["name"]):
+            if n in names and v is not None and (name in stages or n != references[0]["name"]):
                 score[names.index(n), j] = v
     key = np.full((len(names), len(stages)), "", dtype=object)
     for name, info in record.stages.items():
         j = stages.index(name) if name in stages else 0
         for n, k in info["keys"].items():
-            if n in names and (name in stages or n != REFERENCES[0]["name"]):
+            if n in names and (name in stages or n != references[0]["name"]):
                 key[names.index(n), j] = k
     for n, info in record.confirm.designs.items():
         key[names.index(n), -1] = info["key"]
@@ -391,14 +490,15 @@ def _write_screen(search: Search, entries: dict[str, dict], record: TuneRecord, 
     for name, info in record.stages.items():
         if name == stages[0] or name.startswith("local search"):
             for n in info["designs"]:
-                if n in names and not (name != stages[0] and n == REFERENCES[0]["name"]):
+                if n in names and not (name != stages[0] and n == references[0]["name"]):
                     group_score[names.index(n)] = [np.nan if v is None else v for v in info["group_score"][n]]
                     metric[names.index(n)] = [np.nan if v is None else v for v in info["metric"][n]]
     ds = xr.Dataset(
-        {"weights": (("design", "weight"), weights, {"units": "1", "long_name": "factor of each searched weight over "
-                                                     "the paper's (log-uniform in the space; NaN: not a point of it)"}),
+        {"design_value": (("design", "variable"), values,
+                           {"units": "as each design variable's", "long_name": "the value of each searched design "
+                            "variable (in the space; the baseline's nominal; NaN: not a point of it)"}),
          "score": (("design", "stage"), score, {"units": "1", "long_name": "score at each stage (lower: more robust; "
-                                                "normalised by the paper's design at the same fidelity)"}),
+                                                "normalised by the baseline design's at the same fidelity)"}),
          "group_score": (("design", "metric_group"), group_score, {"units": "1", "long_name": "each metric group's "
                                                                    "score at the screen"}),
          "oa_metric": (("design", "metric"), metric, {"units": "as the metric", "long_name": "each metric at the "
@@ -409,8 +509,8 @@ def _write_screen(search: Search, entries: dict[str, dict], record: TuneRecord, 
                       {"units": "1", "long_name": "1: confirmed with the full analysis as a finalist"})},
         coords={"design": ("design", np.array(names, dtype=object), {"long_name": "design: the references, then "
                                                                      "the screened ones"}),
-                "weight": ("weight", np.array(search.weight_names, dtype=object),
-                           {"long_name": "searched weight: Q0..Q5, R0..R3, S0..S5 (diagonals), W0..W3 (W_u)"}),
+                "variable": ("variable", np.array(search.labels, dtype=object),
+                             {"long_name": "searched entry of a design variable (name[entry] for one of several)"}),
                 "stage": ("stage", np.array(stages, dtype=object), {"long_name": "evaluation stage (fidelity)"}),
                 "metric_group": ("metric_group", np.array(groups, dtype=object), {"long_name": "group of metrics"}),
                 "metric": ("metric", np.array(metrics, dtype=object), {"long_name": "ranking metric"})})
@@ -429,6 +529,7 @@ def _write_screen(search: Search, entries: dict[str, dict], record: TuneRecord, 
                                                            "screen": search.screen, "rungs": list(search.rungs),
                                                            "keep": search.keep, "finalists": search.finalists,
                                                            "local": search.local,
-                                                           "space": {k: (10 ** v).tolist()
-                                                                     for k, v in search.space.items()}})})
+                                                           "space": {d.label: [d.low, d.high, d.scale]
+                                                                     for d in search.dimensions}}),
+                                     "references": json.dumps(list(references))})
 

@@ -1,6 +1,7 @@
 """The report of a search (``sts-reach tune``): the confirmed ranking as ``sts-reach compare`` reports it
 (:func:`~workflow.design.compare_report.comparison_report`), then the search itself: the best design's
-weights and its gain against the authors' TCST gain, every stage's designs and cost, how well the screen
+values against the baseline's (and its gain against the authors' TCST gain, for the STS system), every
+stage's designs and cost, how well the screen
 predicted the confirmed ranking, and the screened designs in the plane of the first two metric groups with
 their Pareto front."""
 
@@ -19,7 +20,8 @@ from sts_core import ranking
 from ..report import png_bytes, write_file
 from ..summary import to_jsonable
 from .compare_report import comparison_report, comparison_summary, design_config
-from .tune import REFERENCES
+
+TCST = "authors TCST"  # the STS system's design to beat, when a search has it among its references
 
 
 def _open(root: Path, group: str) -> xr.Dataset:
@@ -34,7 +36,7 @@ def tune_summary(store: str | Path) -> dict[str, Any]:
     names = [str(n) for n in screen["design"].values]
     stages = [str(s) for s in screen["stage"].values]
     confirmed = comparison_summary(root)
-    refs = [r["name"] for r in REFERENCES]
+    refs = [r["name"] for r in json.loads(screen.attrs["references"])]
     searched = [r for r in confirmed["designs"] if r["design"] not in refs and r["status"] == "analysed"]
     best = searched[0] if searched else None
     by_name = {r["design"]: r for r in confirmed["designs"]}
@@ -59,12 +61,14 @@ def tune_summary(store: str | Path) -> dict[str, Any]:
         "confirm": json.loads(screen.attrs.get("confirm", "null")),
         "screen_spearman_on_confirmed": {"rho": rho, "p_value": p, "n": n, "designs": both},
         "screen_spearman_by_stage": by_stage,
-        "best": None, "beats_tcst": None, "confirmed_ranking": confirmed}
+        "references": refs, "best": None, "beats_tcst": None, "confirmed_ranking": confirmed}
     if best is not None:
-        weights = dict(zip((str(w) for w in screen["weight"].values), screen["weights"].values[names.index(best["design"])]))
-        tcst = by_name.get("authors TCST")
+        values = dict(zip((str(w) for w in screen["variable"].values),
+                          screen["design_value"].values[names.index(best["design"])]))
+        nominal = dict(zip((str(w) for w in screen["variable"].values), screen["design_value"].values[0]))
+        tcst = by_name.get(TCST)
         out["best"] = {"design": best["design"], "score": best["score"], "confirmed": best["confirmed"],
-                       "epsilon": best["epsilon"], "weights": weights, "metrics": best["metrics"],
+                       "epsilon": best["epsilon"], "values": values, "nominal": nominal, "metrics": best["metrics"],
                        "screen_score": float(score[names.index(best["design"]), 0])}
         if tcst is not None and tcst["status"] == "analysed":
             out["beats_tcst"] = bool(best["score"] < tcst["score"] and best["confirmed"])
@@ -128,8 +132,9 @@ def screen_figure(screen: xr.Dataset) -> Figure:
     ax.scatter(g[ok & ~front, 0], g[ok & ~front, 1], s=10, color=BLUE, alpha=0.5, label="screened designs")
     order = np.flatnonzero(front)[np.argsort(g[front, 0])]
     ax.plot(g[order, 0], g[order, 1], color=RED, marker="o", ms=4, lw=1.0, label="Pareto front")
+    refs = [r["name"] for r in json.loads(screen.attrs["references"])]
     for i, n in enumerate(names):
-        if ok[i] and (n in [r["name"] for r in REFERENCES] or screen["finalist"].values[i]):
+        if ok[i] and (n in refs or screen["finalist"].values[i]):
             ax.annotate(n, (g[i, 0], g[i, 1]), fontsize=7, xytext=(4, 3), textcoords="offset points")
             ax.scatter([g[i, 0]], [g[i, 1]], s=30, facecolor="none", edgecolor="k")
     from matplotlib.ticker import FormatStrFormatter
@@ -156,7 +161,8 @@ def tune_markdown(s: dict[str, Any]) -> str:
         L += ["No searched design could be confirmed.", ""]
     else:
         verdict = ("**beats the authors' TCST controller**" if s["beats_tcst"] else
-                   "does **not** beat the authors' TCST controller" if s["beats_tcst"] is False else "")
+                   "does **not** beat the authors' TCST controller" if s["beats_tcst"] is False else
+                   f"is measured against the baseline design {s['references'][0]!r}")
         L += [f"The best searched design, `{b['design']}`, scores {b['score']:.4g} confirmed (screen: "
               f"{b['screen_score']:.4g}; bounds {'confirmed' if b['confirmed'] else 'NOT confirmed'}, ε = "
               f"{b['epsilon']:.4g}) and {verdict}." + (
@@ -165,8 +171,8 @@ def tune_markdown(s: dict[str, Any]) -> str:
                   f"before tf, {100 * s['gain_against_tcst']['at_tf']:.0f} % at tf, where an LQR's gain is its "
                   "terminal weight's R⁻¹BᵀS)."
                   if "gain_against_tcst" in s else ""), "",
-              "| weight | factor over the paper's |", "|---|---|"]
-        L += [f"| {w} | {v:.4g} |" for w, v in b["weights"].items()]
+              f"| design variable | value | the baseline's ({s['references'][0]}) |", "|---|---|---|"]
+        L += [f"| {w} | {v:.4g} | {b['nominal'][w]:.4g} |" for w, v in b["values"].items()]
         L.append("")
     sp = s["screen_spearman_on_confirmed"]
     L += ["| stage | designs | seconds | seconds per design | chunks computed | failed |", "|---|---|---|---|---|---|"]
@@ -198,7 +204,7 @@ def tune_report(store: str | Path, out_dir: Path) -> list[Path]:
         write_file(fig_paths[-1], png_bytes(screen_figure(screen), 110))
     by_name = {r["design"]: r for r in s["confirmed_ranking"]["designs"] if r["status"] == "analysed"}
     if s["best"] is not None:
-        keys = {n: by_name[n]["key"] for n in (s["best"]["design"], "authors TCST", "paper") if n in by_name}
+        keys = {n: by_name[n]["key"] for n in (s["best"]["design"], *s["references"]) if n in by_name}
         description = design_config(root / "designs" / keys[s["best"]["design"]]).description
         if "K_lqr" in xr.open_zarr(root / "designs" / keys[s["best"]["design"]], group="reference",
                                    consolidated=False):

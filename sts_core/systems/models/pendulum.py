@@ -22,9 +22,9 @@ display = {"theta": ("deg", 57.29577951308232), "omega": ("deg/s", 57.2957795130
 G = 9.81                                            # m/s², as CORA's model
 M, L, MU = 0.5, 0.2, 0.5                            # the plant the controller is designed on (p̂)
 THETA0, THETAF, T_MOVE = radians(120.0), radians(30.0), 1.0
-OMEGA_C, ZETA_C = 10.0, 0.7                         # the tracking error's natural frequency and damping
 J = M * L * L
-KP, KD = J * OMEGA_C**2, 2.0 * ZETA_C * OMEGA_C * J
+design = {"omega_c": (10.0, 2.0, 40.0, "rad/s"),   # the tracking error's natural frequency and damping
+          "zeta_c": (0.7, 0.2, 2.0)}               # (Kp = J ωc², Kd = 2 ζc ωc J): what compare and tune vary
 
 
 def reference(t, m):
@@ -34,10 +34,11 @@ def reference(t, m):
             d * 60.0 * s * (1.0 - s) * (1.0 - 2.0 * s) / T_MOVE**2)
 
 
-def control(t, x, p, m):                            # τ = τ_ff − Kp (θ − θr) − Kd (θ̇ − θ̇r), knowing only p̂
+def control(t, x, p, m, d):                         # τ = τ_ff − Kp (θ − θr) − Kd (θ̇ − θ̇r), knowing only p̂
     theta_r, omega_r, alpha_r = reference(t, m)
     feed_forward = J * (alpha_r + MU * omega_r) + M * G * L * m.sin(theta_r)
-    return {"tau": feed_forward - KP * (x.theta - theta_r) - KD * (x.omega - omega_r)}
+    kp, kd = J * d.omega_c**2, 2.0 * d.zeta_c * d.omega_c * J
+    return {"tau": feed_forward - kp * (x.theta - theta_r) - kd * (x.omega - omega_r)}
 
 
 def dynamics(t, x, u, p, m):                        # θ̈ = −μ θ̇ − (g/L) sin θ + τ / (m L²)

@@ -261,7 +261,27 @@ def sts_generate(gen: dict) -> list[dict]:
     return out
 
 
+def sts_space(cfg: dict) -> tuple:
+    """The STS system's design variables: one factor per diagonal entry of Q, R and S (of the configuration's, the
+    paper's by default; log-uniform in [0.1, 10] for a search), and W_u of the allocation itself (the paper's
+    [1, 1, 10, 1] by default, within 0.1 to 10 times it)."""
+    from ...modelling.declarations import DesignVariable
+
+    out = [DesignVariable(f"{W}_scale", (1.0,) * n, (0.1,) * n, (10.0,) * n, "1", "log", "lqr")
+           for W, n in _SIZES.items()]
+    w = tuple(float(v) for v in cfg["lqr"]["input_weights"])
+    out.append(DesignVariable("input_weights", w, tuple(0.1 * v for v in w), tuple(10 * v for v in w), "1", "log",
+                              "allocation"))
+    return tuple(out)
+
+
+def sts_references(cfg: dict) -> list[dict]:
+    """The designs a search of the STS system is measured against: the paper's, its baseline, and the controller
+    the authors selected in their TCST study (ocnaar/STSRobustControl), the design to beat."""
+    return [{"name": "paper"}, {"name": "authors TCST", "gain": "authors-tcst"}]
+
+
 PLUGIN = Plugin("sts", defaults, build,
                 frozenset({("parameters", "nominal"), ("parameters", "lower"), ("parameters", "upper"),
                            ("lqr", "Q"), ("lqr", "R"), ("lqr", "S"), ("lqr", "gain")}),
-                design=sts_design, generate=sts_generate)
+                design=sts_design, generate=sts_generate, space=sts_space, references=sts_references)

@@ -17,7 +17,7 @@ import numpy as np
 import pytest
 import xarray as xr
 
-from workflow.design.tune import REFERENCES, load_search, run_tune
+from workflow.design.tune import load_search, resolve_search, run_tune
 from workflow.executors import SerialExecutor
 
 from ..conftest import sts_reach
@@ -39,8 +39,8 @@ keep = 0.5
 finalists = 2
 """ + RUN.replace(THETA1_METRIC, "")  # the comparison's run and metrics but θ1's
 SCREEN, RUNG = "screen (N = 8)", "rung (N = 16)"
-REFS = [r["name"] for r in REFERENCES]
-ARRAYS = ("weights", "score", "group_score", "oa_metric", "design_key", "finalist")
+REFS = ["paper", "authors TCST"]  # the STS plug-in's references (asserted below from the resolved search)
+ARRAYS = ("design_value", "score", "group_score", "oa_metric", "design_key", "finalist")
 
 
 @pytest.fixture(scope="module")
@@ -101,9 +101,10 @@ def test_the_screen_promotes_the_best_half_and_confirms_the_best_two_in_full(sea
         key = str(screen.design_key.sel(design=n, stage="confirm").item())
         assert xr.open_zarr(store / "designs" / key, group="validation", consolidated=False).sizes["sample"] == 12
     # the sampled weights: log-uniform factors in [0.5, 2], the paper's design all ones, the TCST gain none
-    w = screen.weights.values
+    w = screen.design_value.values
     assert np.all(w[0] == 1.0) and np.all(np.isnan(w[1])) and np.all((w[2:] >= 0.5) & (w[2:] <= 2.0))
-    assert list(screen.weight.values) == [f"Q{j}" for j in range(6)] + [f"R{j}" for j in range(4)]
+    assert list(screen.variable.values) == [f"Q_scale[{j}]" for j in range(6)] + [f"R_scale[{j}]" for j in range(4)]
+    assert list(resolve_search(search).reference_names) == REFS
 
 
 def test_every_stage_score_matches_metrics_computed_by_hand_from_the_stored_bounds(searched):
@@ -185,7 +186,7 @@ def test_the_local_search_evaluates_its_designs_at_the_screens_fidelity_and_they
     screen = screen_of(copy)
     names = [str(n) for n in screen.design.values]
     assert names[-4:] == [f"nm{k:03d}" for k in range(4)]
-    w = screen.weights.sel(design=names[-4:]).values
+    w = screen.design_value.sel(design=names[-4:]).values
     assert np.all((w >= 0.5) & (w <= 2.0))
     keys = screen.design_key.sel(stage=SCREEN, design=names[-4:]).values
     paper = deviation(copy, str(screen.design_key.sel(stage=SCREEN, design="paper").item()), "bounds")
@@ -212,7 +213,7 @@ def test_designs_that_cannot_be_analysed_are_recorded_with_their_reason_and_the_
     assert reasons[0].startswith("8 of 8 trajectories failed to integrate (samples: 8): the closed loop diverges")
     assert reasons[1].startswith("RuntimeError: Riccati equation (eq:Ric) failed: dP/dtau is not finite")
     screen = screen_of(tmp_path / "s.zarr")
-    s6 = screen.weights.sel(weight="S5").to_pandas()
+    s6 = screen.design_value.sel(variable="S_scale[5]").to_pandas()
     assert all(s6[n] > 1e10 for n in failed) and all(s6[n] < 1e10 for n in out["finalists"])
     score = screen.score.sel(stage=SCREEN).to_pandas()
     assert score[list(failed)].isna().all() and score.drop(list(failed)).notna().all()
@@ -227,13 +228,13 @@ def test_designs_that_cannot_be_analysed_are_recorded_with_their_reason_and_the_
     (("Q_scale = [0.5, 2.0]", "Q_scale = [2.0, 2.0]"), "space.Q_scale[0]: an empty range [2, 2] (low must be below "
                                                        "high)"),
     (("R_scale = [0.5, 2.0]", "R_scale = [[0.5, 2.0], [-1.0, 2.0], [1, 2], [1, 2]]"),
-     "space.R_scale[1]: the factors must be positive and finite (a weight is positive), got [-1.0, 2.0]"),
+     "space.R_scale[1]: the factors must be positive and finite (a weight is positive), got [-1, 2]"),
     (("designs = 6", "designs = 0"), "budget.designs: expected a whole number of at least 1, got 0"),
     (("rungs = [16]", "rungs = [4]"), "fidelity.rungs: each rung needs more samples than the one before (screen 8, "
                                       "rungs [4])"),
     (("keep = 0.5", "keep = 1.5"), "fidelity.keep: the fraction promoted at each rung, in (0, 1), got 1.5"),
     (("[budget]", "[budgets]"), "key 'budgets': unknown (known: space, budget, fidelity, local, run, metric, compare)"),
-    (("Q_scale", "P_scale"), "space.P_scale: unknown (known: Q_scale, R_scale, S_scale, input_weights)"),
+    (("Q_scale", "P_scale"), "space.P_scale: unknown (the system's design variables: Q_scale, R_scale, S_scale, input_weights)"),
 ])
 def test_a_bad_search_file_is_one_line_naming_the_key_before_any_work(tmp_path, edit, message):
     path = tmp_path / "s.toml"
@@ -294,7 +295,7 @@ def test_the_shipped_search_and_pool_analyse_the_corners_when_confirming():
 
     search = load_search()
     assert (search.designs, search.screen, search.rungs, search.finalists) == (256, 50, (100, 200), 3)
-    assert len(search.weight_names) == 16
+    assert len(resolve_search(search).labels) == 16
     pool = load_pool()
     assert all(d.config.data["sampling"]["corners"] for d in pool.designs)
     from workflow.config import RunConfig
