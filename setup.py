@@ -4,7 +4,10 @@ so that the first ``sts-reach run`` after ``pip install`` compiles nothing on th
 the wheel (numba keys each entry by the source's hash, its own version and the CPU; elsewhere the
 first run compiles, as without). An editable install skips it (``make install`` runs
 ``sts-reach compile``); ``STS_REACH_NO_KERNELS=1`` builds a wheel without. The build needs the run's
-dependencies (``[build-system] requires``, kept equal to ``[project] dependencies`` by a test)."""
+dependencies (``[build-system] requires``, kept equal to ``[project] dependencies`` by a test): pip's isolated
+build environment reaches the compile through ``PYTHONPATH`` (a ``sitecustomize`` of pip's), which is kept. A
+compile that fails stops the build with one line naming the cause and the switch, since pip shows a
+successful build's output only with ``-v``."""
 
 import os
 import subprocess
@@ -32,14 +35,15 @@ class BuildWithKernels(build_py):
         lib = os.path.abspath(self.build_lib)
         for stale in Path(lib).rglob("*.nb[ic]"):  # a previous build's kernels: this build compiles its own
             stale.unlink()
-        env = {k: v for k, v in os.environ.items() if k not in ("NUMBA_CACHE_DIR", "PYTHONPATH")}
-        env.update(PYTHONPATH=lib, PYTHONDONTWRITEBYTECODE="1")  # numba's cache only, no .pyc
+        env = {k: v for k, v in os.environ.items() if k != "NUMBA_CACHE_DIR"}
+        outer = [p for p in os.environ.get("PYTHONPATH", "").split(os.pathsep) if p]  # pip's build environment
+        env.update(PYTHONPATH=os.pathsep.join([lib, *outer]), PYTHONDONTWRITEBYTECODE="1")  # numba's cache, no .pyc
         proc = subprocess.run([sys.executable, "-m", "workflow.cli", "compile"], cwd=lib, env=env,
                               capture_output=True, text=True)
         if proc.returncode:
             last = (proc.stderr.strip().splitlines() or ["(no output)"])[-1]
-            print(f"sts-reach: the wheel carries no compiled kernels: `sts-reach compile` failed: {last}",
-                  file=sys.stderr)
+            raise SystemExit(f"sts-reach: the kernels could not be compiled into the wheel (`sts-reach compile`: "
+                             f"{last}); STS_REACH_NO_KERNELS=1 builds it without them (the first run then compiles)")
 
 
 setup(cmdclass={"build_py": BuildWithKernels})

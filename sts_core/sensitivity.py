@@ -368,8 +368,9 @@ def integrate(
     `workflow.accuracy`). Each sample takes its own steps (``max_steps`` is each sample's budget), so its
     result is the same in any batch. ``progress(k)`` is called with the number of samples done.
     """
-    p = np.atleast_2d(np.asarray(p, dtype=float))
-    t_eval = np.asarray(t_eval, dtype=float)
+    # a writable C copy: a read-only p (a box's nominal, say) would be another signature, compiled again
+    p = np.array(p, dtype=float, ndmin=2, order="C")
+    t_eval = np.array(t_eval, dtype=float, order="C")
     if t_eval.ndim != 1 or t_eval.size < 2 or np.any(np.diff(t_eval) <= 0) or not np.all(np.isfinite(t_eval)):
         raise ValueError("t_eval: output times must be a finite, strictly increasing 1-D grid of at least 2 points")
     if not (0 < rtol < 1 and atol > 0):

@@ -6,7 +6,6 @@ import os
 import shutil
 import subprocess
 import sys
-import zipfile
 from pathlib import Path
 
 import xarray as xr
@@ -44,31 +43,32 @@ def _clean_env(venv: Path) -> dict:
 
 
 def test_the_wheel_installs_and_runs_outside_the_checkout(tmp_path):
-    src, wheels, venv, user = (tmp_path / name for name in ("src", "wheels", "venv", "user"))
+    """``pip install .`` as a user types it, in a new virtual environment without the dependencies: pip's default
+    isolated build compiles the kernels into the wheel (the build environment's packages reach the compile)."""
+    src, venv, user = (tmp_path / name for name in ("src", "venv", "user"))
     shutil.copytree(REPO, src, ignore=SKIP)
-    _run([sys.executable, "-m", "pip", "wheel", "--no-deps", "--quiet", "-w", wheels, src], cwd=tmp_path)
-    (wheel,) = wheels.glob("sts_reach-*.whl")
+    _run([sys.executable, "-m", "venv", venv], cwd=tmp_path)  # no system site packages
+    env = _clean_env(venv)
+    python, cli = venv / "bin" / "python", venv / "bin" / "sts-reach"
+    # --no-compile: a third of the time (imports compile what they use); the build's requirements and the
+    # dependencies come from the registry, through pip's cache after the first run
+    _run([python, "-m", "pip", "install", "--quiet", "--no-compile", src], cwd=tmp_path, env=env)
+    site = Path(_run([python, "-c", "import sysconfig; print(sysconfig.get_paths()['purelib'])"], cwd=tmp_path,
+                     env=env).stdout.strip())
 
-    # every file of the packages is in the wheel: the data that the code reads through importlib.resources
+    # every file of the packages is installed: the data that the code reads through importlib.resources
     # (workflow/data/defaults.toml, sts_core/systems/sts/data/sts.toml and *.npz, the shipped model files and their
     # configurations) as well as the modules
-    in_wheel = set(zipfile.ZipFile(wheel).namelist())
+    installed = {f.relative_to(site).as_posix() for pkg in PACKAGES for f in (site / pkg).rglob("*") if f.is_file()}
     in_tree = {f.relative_to(src).as_posix() for pkg in PACKAGES for f in (src / pkg).rglob("*")
                if f.is_file() and "__pycache__" not in f.parts}
     assert {"workflow/data/defaults.toml", "sts_core/systems/sts/data/sts.toml",
             "sts_core/systems/sts/data/authors_reachdata.npz", "sts_core/systems/models/pendulum.py",
             "sts_core/systems/models/pendulum.toml"} <= in_tree
-    assert not in_tree - in_wheel, f"not in the wheel: {sorted(in_tree - in_wheel)}"
+    assert not in_tree - installed, f"not installed: {sorted(in_tree - installed)}"
     # and the paper's numba kernels compiled (setup.py), in numba's cache beside their sources
     assert any(n.startswith("sts_core/__pycache__/sensitivity._each_serial-") and n.endswith(".nbi")
-               for n in in_wheel)
-
-    _run([sys.executable, "-m", "venv", venv], cwd=tmp_path)  # no system site packages
-    env = _clean_env(venv)
-    python, cli = venv / "bin" / "python", venv / "bin" / "sts-reach"
-    # --no-compile: a third of the time (imports compile what they use); the dependencies come from the
-    # registry, through pip's cache after the first run
-    _run([python, "-m", "pip", "install", "--quiet", "--no-compile", wheel], cwd=tmp_path, env=env)
+               for n in installed)
 
     user.mkdir()
     where = json.loads(_run([python, "-c", "import json, sts_core, storage, workflow; "
@@ -116,6 +116,23 @@ def test_the_build_requires_the_runs_own_dependencies():
     meta = tomllib.loads((REPO / "pyproject.toml").read_text())
     requires, dependencies = meta["build-system"]["requires"], meta["project"]["dependencies"]
     assert [r for r in requires if not r.startswith("setuptools")] == dependencies
+
+
+def test_a_build_whose_kernels_fail_to_compile_stops_with_a_line_pip_shows(tmp_path):
+    """The compile in the wheel's build fails (here: a build environment with setuptools and none of the run's
+    packages): the build stops, and pip, without -v, shows the line that names the cause and the switch."""
+    src, venv = tmp_path / "src", tmp_path / "venv"
+    shutil.copytree(REPO, src, ignore=SKIP)
+    _run([sys.executable, "-m", "venv", venv], cwd=tmp_path)
+    env = _clean_env(venv)
+    python = venv / "bin" / "python"
+    _run([python, "-m", "pip", "install", "--quiet", "setuptools>=77"], cwd=tmp_path, env=env)
+    proc = subprocess.run([python, "-m", "pip", "install", "--no-deps", "--no-build-isolation", str(src)],
+                          cwd=tmp_path, env=env, capture_output=True, text=True, timeout=600)
+    assert proc.returncode != 0
+    assert ("sts-reach: the kernels could not be compiled into the wheel (`sts-reach compile`: "
+            "ModuleNotFoundError: No module named 'numpy'); STS_REACH_NO_KERNELS=1 builds it without them "
+            "(the first run then compiles)") in proc.stdout + proc.stderr
 
 
 def test_a_bad_no_kernels_value_refuses_the_build_in_one_line(tmp_path):
