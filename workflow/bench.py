@@ -242,7 +242,7 @@ def run_bench(samples: int = 500, workers: int | None = None, baseline_samples: 
 
         from .executors import DaskExecutor, local_cluster
         from .pipeline import run_analysis
-        from .reporting import report_from_store
+        from .report import report_from_store
 
         n_workers = workers or os.cpu_count() or 1
         with tempfile.TemporaryDirectory(dir=store_dir) as tmp, \

@@ -269,7 +269,7 @@ def cmd_status(args) -> int:
 def cmd_report(args) -> int:
     from storage.store import StoreError
 
-    from .reporting import report_from_store
+    from .report import report_from_store
 
     from .config import ConfigError
 

@@ -25,7 +25,7 @@ from sts_core.description import Components, ProblemDescription
 from sts_core.parameters import ParameterBox
 from workflow.api import analyse, open_results
 from workflow.config import Plugin, register_plugin
-from workflow.reporting import report_from_store
+from workflow.report import report_from_store
 
 from ..sts_core.toy_systems import AffineSystem
 
@@ -81,7 +81,8 @@ def check_problem(system: Plugin | dict, config: dict, tmp_path: Path, leaks: bo
     sizes = d.sizes
     for node in serial.subtree:
         for name, var in node.ds.data_vars.items():
-            assert var.attrs.get("units") and var.attrs.get("long_name"), f"{node.path}/{name}"
+            text = var.dtype.kind in "OUST"  # words (a verdict, a reason) have a long_name and no unit
+            assert (text or var.attrs.get("units")) and var.attrs.get("long_name"), f"{node.path}/{name}"
             for dim in var.dims:
                 if dim in sizes:
                     assert var.sizes[dim] == sizes[dim], f"{node.path}/{name}: {dim}"

@@ -25,7 +25,7 @@ def test_end_to_end_on_a_local_cluster(tmp_path, small_config):
     config = RunConfig.from_file(small_config)
     root = xr.open_zarr(store, consolidated=False)
     assert root.attrs["config_hash"] == config.hash
-    assert json.loads(root.attrs["config"]) == config.data
+    assert json.loads(root.attrs["config"]) == config.identity  # the configuration without its requirements
 
     samples = _open(store, "samples")
     assert samples.S_x.dims == ("sample", "time", "state", "param")
@@ -71,7 +71,7 @@ def test_end_to_end_on_a_local_cluster(tmp_path, small_config):
     # Containment is read chunk by chunk (2 chunks of 8) and equals it on the whole array at once;
     # figures from a subset of 5 trajectories leave the containment numbers as they are.
     from sts_core.validation import containment
-    from workflow.reporting import report_from_store
+    from workflow.report import report_from_store
 
     V = validation.x.values
     tol = {k: config["trust"][k] for k in ("rtol", "atol")}  # the report's containment tolerance
