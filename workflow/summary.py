@@ -415,18 +415,21 @@ def refinement_verdict(store_path: str | Path) -> tuple[bool | None, str]:
         return None, "bounds not confirmed: the refinement (falsification) did not run"
     rec = json.loads(xr.open_zarr(path, group="falsified", consolidated=False).attrs["record"])
     against = contradictions(path)
-    if against:
-        return False, (f"bounds NOT confirmed: {len(against)} trajectory(ies) of the requirements' counterexample "
-                       f"searches leave the final over-approximation (e.g. {against[0]['component']} at t = "
-                       f"{against[0]['t']:g} s, by {against[0]['excess']:.3g})")
-    if rec["converged"]:
+    if rec["converged"] and not against:
         return True, (f"bounds confirmed: no known trajectory leaves the final over-approximation "
                       f"({len(rec['rounds'])} refinement round(s))")
-    left = ", ".join(f"{k} {v['n_witnesses']}" for k, v in rec["remaining"].items())
-    what = (f"with known trajectories outside the bounds ({left})" if left else
-            "before a falsification search ran")
-    return False, (f"bounds NOT confirmed: the refinement budget ran out after {len(rec['rounds'])} round(s) {what}; "
-                   "raise falsification.max_rounds")
+    why = []
+    if not rec["converged"]:  # the budget first: it is what the user can raise
+        left = ", ".join(f"{k} {v['n_witnesses']}" for k, v in rec["remaining"].items())
+        what = (f"with known trajectories outside the bounds ({left})" if left else
+                "before a falsification search ran")
+        why.append(f"the refinement budget ran out after {len(rec['rounds'])} round(s) {what}; raise "
+                   "falsification.max_rounds")
+    if against:
+        why.append(f"{len(against)} trajectory(ies) of the requirements' counterexample searches leave the final "
+                   f"over-approximation (e.g. {against[0]['component']} at t = {against[0]['t']:g} s, by "
+                   f"{against[0]['excess']:.3g})")
+    return False, "bounds NOT confirmed: " + "; and ".join(why)
 
 
 # ----------------------------------------------------------------------------------------------

@@ -107,7 +107,7 @@ CONFIG_MISTAKES = [  # (the file's bytes, the line after "sts-reach: configurati
     (b"[sampling]\nsampels = 4\n", "sampling.sampels: unknown key (known here: chunk_size, corners, samples, seed, "
                                     "simulation_chunk_size, validation_samples, validation_seed)"),
     (b"[integration]\nrtol = -1\n", "integration.rtol: must be positive, got -1"),
-    (b'[problem]\nsystem = "nope"\n', "problem.system: unknown system 'nope' (known: pendulum, sts; or give "
+    (b'[problem]\nsystem = "nope"\n', "problem.system: unknown system 'nope' (known: pendulum, sts, three_link; or give "
                                        "problem.model, a model file)"),
     (b'[problem]\nmodel = "missing.py"\n', "problem.model: {path.parent}/missing.py: cannot read the model file (No such file or "
                                             "directory)"),
@@ -219,7 +219,7 @@ def test_help_lists_every_exit_status():
     from workflow.cli import EXIT_STATUS
 
     codes = re.findall(r"^  (\d)  ", EXIT_STATUS, flags=re.M)
-    assert codes == ["0", "1", "2", "3", "4", "5"]
+    assert codes == ["0", "1", "2", "3", "4", "5", "6", "7"]  # 6, 7: a requirement violated, undecided
     for command in ([], ["run"], ["status"], ["report"], ["compare"], ["compile"], ["bench"]):
         out = sts_reach(*command, "--help").stdout
         assert "exit status:" in out and all(re.search(rf"^  {c}  \S", out, flags=re.M) for c in codes), command

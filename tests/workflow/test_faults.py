@@ -17,7 +17,7 @@ import zarr
 from storage.lock import LOCK_NAME
 from storage.schema import COMPLETION
 
-from .conftest import sts_reach
+from .conftest import ANSWERED, sts_reach
 
 
 def _open(store, group):
@@ -129,7 +129,7 @@ def test_killed_worker_loses_nothing(tmp_path, small_config, reference_store):
         victim.send_signal(signal.SIGKILL)
         assert victim.wait(timeout=60) == -signal.SIGKILL  # the fault happened: the worker is dead
         out, err = run.communicate(timeout=600)
-        assert run.returncode == 0, err[-3000:]
+        assert run.returncode in ANSWERED, err[-3000:]  # finished (6: the paper's θ1 requirement is violated)
         from distributed import Client
 
         with Client(cluster.address, timeout=60) as client:  # the scheduler saw it leave

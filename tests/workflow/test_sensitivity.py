@@ -122,8 +122,8 @@ def _group_bytes(store, group):
 
 
 def test_a_run_killed_before_the_sensitivity_group_computes_only_that_group_again(tmp_path):
-    """Killed just before the sensitivity group is written, the next run computes that group alone (its
-    record names no other phase and no chunk) and it is bit-identical to an uninterrupted run's."""
+    """Killed just before the sensitivity group is written, the next run computes that group and the
+    requirements after it (its record names no other phase and no chunk) and it is bit-identical to an uninterrupted run's."""
     config = tmp_path / "short.toml"
     config.write_text(SHORT)
     run = ("run", "--config", str(config), "--serial", "--no-report")
@@ -135,7 +135,9 @@ def test_a_run_killed_before_the_sensitivity_group_computes_only_that_group_agai
     assert not (tmp_path / "killed.zarr" / "sensitivity").exists()
     again = sts_reach(*run, "--store", str(tmp_path / "killed.zarr"))
     record = json.loads(again.stdout[again.stdout.index("{"):])
-    assert set(record["timings_s"]) == {"reference", "integrations", "sensitivity analysis"}
+    # and the requirements, written after it (their margins read the vertices' stored values again)
+    assert set(record["timings_s"]) == {"reference", "integrations", "sensitivity analysis", "vertex values",
+                                        "requirements"}
     assert not any(record["computed_chunks"].values())
     assert _group_bytes(tmp_path / "killed.zarr", "sensitivity") == _group_bytes(tmp_path / "whole.zarr", "sensitivity")
 
@@ -204,8 +206,11 @@ def test_the_default_runs_report_names_the_parameters_behind_each_claim(default_
     summary = json.loads((report / "summary.json").read_text())
     section = summary["sensitivity"]
     gsa = sensitivity(store)
-    on_bounds = [r for r in summary["claims"] if r.get("symbol")]
-    assert len(section["claims"]) == len(on_bounds) == 9  # θ1 (two readings), θ2, θ3, yCoM, ẏCoM, τs, Fx, Fy
+    required = [{"symbol": r["symbol"], "component": r["signal"].split(".")[-1], "t": r["time"]}
+                for r in summary["requirements"] if r.get("symbol")]  # decided where the margin is least
+    on_bounds = required + [r for r in summary["claims"] if r.get("symbol")]
+    # the requirements θ2, θ3, θ1 (two readings), then the claims yCoM, ẏCoM, τs, Fx, Fy
+    assert len(section["claims"]) == len(on_bounds) == 9
     names = list(gsa["param"].values)
     for row, claim in zip(section["claims"], on_bounds):
         dim = dict(SYSTEMS)[claim["symbol"]]
@@ -224,10 +229,10 @@ def test_the_default_runs_report_names_the_parameters_behind_each_claim(default_
 
 
 def test_the_readme_states_the_default_runs_numbers(default_run):
-    """The README's sensitivity paragraph, number by number, from the default run's group."""
+    """The sensitivity paragraph of docs/results.md, number by number, from the default run's group."""
     from pathlib import Path
 
-    readme = (Path(__file__).resolve().parents[2] / "README.md").read_text(encoding="utf-8")
+    readme = (Path(__file__).resolve().parents[2] / "docs" / "results.md").read_text(encoding="utf-8")
     store, _, _ = default_run
     gsa = sensitivity(store)
     tf = gsa.isel(time=-1)
