@@ -1,4 +1,5 @@
-"""Every ```python block of README.md runs, in order, on a real store where the README expects it."""
+"""Every ```python block of README.md and of docs/*.md runs, in order (the README first, then each page),
+on a real store where the text expects it; every number they state of the default run is that run's."""
 
 import re
 from pathlib import Path
@@ -7,7 +8,9 @@ from workflow.config import RunConfig
 from workflow.executors import SerialExecutor
 from workflow.pipeline import run_analysis
 
-README = Path(__file__).resolve().parents[2] / "README.md"
+REPO = Path(__file__).resolve().parents[2]
+README = REPO / "README.md"
+PAGES = [README, *sorted((REPO / "docs").glob("*.md")), REPO / "benchmarks" / "README.md"]
 STORE = "sts-reach.zarr"  # the name the README opens (the default of `sts-reach run --store`)
 COMPARE_STORE = "sts-reach-compare.zarr"  # the default of `sts-reach compare --store`
 TUNE_STORE = "sts-reach-tune.zarr"  # the default of `sts-reach tune --store`
@@ -51,32 +54,32 @@ def python_blocks(text: str) -> list[tuple[int, str]]:
 
 
 def test_every_python_block_of_the_readme_runs(tmp_path, monkeypatch, tiny_config):
-    blocks = python_blocks(README.read_text(encoding="utf-8"))
-    assert blocks, "README.md has no ```python block"
-    assert any(STORE in code for _, code in blocks)
+    blocks = [(page, line, code) for page in PAGES for line, code in python_blocks(page.read_text(encoding="utf-8"))]
+    assert {page for page, _, _ in blocks} >= {README, REPO / "docs" / "model-files.md", REPO / "docs" / "dataset.md"}
+    assert any(STORE in code for _, _, code in blocks)
 
     monkeypatch.chdir(tmp_path)
     run_analysis(RunConfig.from_file(tiny_config), tmp_path / STORE, SerialExecutor(), log=lambda m: None)
-    if any(COMPARE_STORE in code for _, code in blocks):
-        from workflow.compare import run_comparison
-        from workflow.pool import load_pool
+    if any(COMPARE_STORE in code for _, _, code in blocks):
+        from workflow.design.compare import run_comparison
+        from workflow.design.pool import load_pool
 
         (tmp_path / "pool.toml").write_text(TINY_POOL)
         run_comparison(load_pool(tmp_path / "pool.toml"), tmp_path / COMPARE_STORE, SerialExecutor(), log=lambda m: None)
-    if any(TUNE_STORE in code for _, code in blocks):
+    if any(TUNE_STORE in code for _, _, code in blocks):
         from workflow.design.tune import load_search, run_tune
 
         (tmp_path / "search.toml").write_text(TINY_SEARCH)
         run_tune(load_search(tmp_path / "search.toml"), tmp_path / TUNE_STORE, SerialExecutor(), log=lambda m: None)
 
     namespace: dict = {"__name__": "__readme__"}
-    for line, code in blocks:
+    for page, line, code in blocks:
         first = code.splitlines()[0]
         if first.startswith("# ") and first.split(":")[0].endswith(".py"):  # a model file: written, as a user saves it
             (tmp_path / first[2:].split(":")[0]).write_text(code)
             continue
-        # padded so that a traceback names the README's own line
-        exec(compile("\n" * (line - 1) + code, str(README), "exec"), namespace)
+        # padded so that a traceback names the page's own line
+        exec(compile("\n" * (line - 1) + code, str(page), "exec"), namespace)
 
 
 def test_the_readme_states_the_default_runs_numbers(default_run):
@@ -88,7 +91,7 @@ def test_the_readme_states_the_default_runs_numbers(default_run):
     import xarray as xr
 
     store, report, _ = default_run
-    text = " ".join(README.read_text(encoding="utf-8").split()).replace("−", "-")  # one line, minus as Python writes it
+    text = " ".join(" ".join(p.read_text(encoding="utf-8") for p in PAGES).split()).replace("−", "-")  # one line
     s = json.loads((report / "summary.json").read_text())
     corners = s["corners_in_bounds"]
     leave = {sym: 100 * (1 - corners[sym]["trajectories_inside"]) for sym in ("x", "y", "u")}
@@ -114,18 +117,24 @@ def test_the_readme_states_the_default_runs_numbers(default_run):
     claims = {r["claim"].split(" ")[0]: r for r in s["claims"]}
     com = claims["initial"]["ours"]
     assert f"initial CoM ({com[0]:.4f}, {com[1]:.5f}) m" in text
-    assert f"θ2 ≤ {claims['θ2']['ours']:.2f}°" in text and f"θ3 ≥ {claims['θ3']['ours']:.1f}°" in text
+    req = {r["name"]: r for r in s["requirements"]}  # θ2, θ3 and θ1(tf) are the system's requirements now
+    assert req["theta2 never positive"]["verdict"] == req["theta3 never negative"]["verdict"] == "holds"
+    assert (f"θ2 ≤ {-req['theta2 never positive']['margin_lower']:.2f}°" in text
+            and f"θ3 ≥ {req['theta3 never negative']['margin_lower']:.1f}°" in text)
     assert f"yCoM ±{claims['yCoM']['ours']:.2f} cm" in text
     v = claims["CoM"]["ours"]
     assert f"CoM velocity ({v[0]:.3f}, {v[1]:.3f}) m/s at 1.75 s" in text
     assert f"Fx ±{claims['Fx']['ours']:.1f} N" in text and f"Fy ±{claims['Fy']['ours']:.1f} N" in text
-    theta1 = next(r for r in s["claims"] if r["claim"].startswith("θ1(tf) bounds within ±0.5° of vertical"))
-    assert theta1["holds"] is False and theta1["ours_text"].split("(")[1].split(" about")[0] in text
+    final = xr.open_zarr(store, group="falsified", consolidated=False)
+    lo, up = (np.rad2deg(final[f"x_{side}"].sel(state="theta1").values[-1] - np.pi / 2) for side in ("lower", "upper"))
+    assert req["theta1 upright at tf"]["verdict"] == "violated"
+    assert f"θ1(tf) lies in [{lo:+.2f}°, {up:+.2f}°] about vertical" in text
     dy = claims["ẏCoM"]
     assert dy["holds"] is False and f"ẏCoM deviates by up to {dy['ours']:.2f} cm/s, in a short spike at t = {dy['t']:g} s" in text
     tau = claims["τs"]
     assert tau["holds"] is False and f"τs deviates by up to {tau['ours']:.1f} N·m at t = {tau['t']:.2f} s" in text
-    assert sum(r["holds"] is False for r in s["claims"] if r.get("decides", True)) == 3  # "Three do not"
+    assert (sum(r["holds"] is False for r in s["claims"] if r.get("decides", True))
+            + sum(r["verdict"] != "holds" for r in s["requirements"])) == 3  # "Three do not"
     vert = s["vertices"]
     assert f"{vert['distinct']} for x, y and u together ({vert['x']} for x), of {vert['one_per_bound']:,} (one per bound entry" in text
     b = xr.open_zarr(store, group="bounds", consolidated=False)
