@@ -16,5 +16,5 @@ install: $(BIN)/sts-reach
 run: install  # exit statuses 4, 6 and 7 are the analysis' answers (sts-reach --help), not failures
 	$(BIN)/sts-reach run || [ $$? -ge 4 ]
 
-test: install
-	$(BIN)/python -m pytest -q
+test: install  # -n 2 --dist loadfile: both cores, each test file's module fixtures built once, on one worker
+	$(BIN)/python -m pytest -q -n 2 --dist loadfile
