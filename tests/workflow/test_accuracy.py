@@ -34,9 +34,13 @@ def test_the_reference_path_is_independent_and_agrees_entry_by_entry():
     fast = integrate(d.system, P, pr.t_eval, rtol=1e-11, atol=1e-13)
     assert np.abs(x - fast.x).max() < 1e-8 and np.abs(S_x - fast.S_x).max() < 1e-6 * np.abs(S_x).max()
     V, S = complex_step_values(pr.closed_loop, pr.t_eval, x, S_x, P)
-    np.testing.assert_allclose(V, d.values(x, P), rtol=1e-13, atol=1e-12)
+    values, u = d.values(x, P), d.slices["u"]
+    np.testing.assert_allclose(V[..., :u.start], values[..., :u.start], rtol=1e-13, atol=1e-12)  # x and y
+    # u: the run reads the gain K(t) of eq:LQRgain from its cubic Hermite table (sts_core.hermite), the reference
+    # path evaluates R⁻¹B2ᵀP(t) itself: 2.4e-6 N·m apart at most, 2e-9 of |u|
+    assert np.abs(V[..., u] - values[..., u]).max() < 1e-8 * np.abs(V[..., u]).max()
     stacked = d.stacked_sensitivities(x, S_x, P)
-    assert np.abs(S - stacked).max() < 1e-10 * np.abs(stacked).max()
+    assert np.abs(S - stacked).max() < 1e-8 * np.abs(stacked).max()  # S^u through the tabulated K: 2.0e-10 of it
 
 
 def test_bench_refuses_a_bad_sample_count_naming_the_option():

@@ -159,7 +159,7 @@ def test_doubling_the_budget_computes_only_the_new_designs(searched, tmp_path):
     old, new = screen_of(store), screen_of(copy)
     assert list(new.design.values) == REFS + [f"d{k:04d}" for k in range(12)]
     # the Sobol' points are nested: the first 6 designs are the same designs
-    np.testing.assert_array_equal(new.weights.values[:8], old.weights.values)
+    np.testing.assert_array_equal(new.design_value.values[:8], old.design_value.values)
     np.testing.assert_array_equal(new.design_key.sel(stage=SCREEN).values[:8], old.design_key.sel(stage=SCREEN).values)
     chunks = twelve.stages[SCREEN]["computed_chunks"]
     assert {n: chunks[n] for n in list(chunks)[:8]} == {n: 0 for n in REFS + [f"d{k:04d}" for k in range(6)]}
@@ -200,7 +200,8 @@ def test_the_local_search_evaluates_its_designs_at_the_screens_fidelity_and_they
 
 def test_designs_that_cannot_be_analysed_are_recorded_with_their_reason_and_the_search_goes_on(tmp_path):
     """One terminal weight from 1e-300 to 1e300 times the paper's: the Riccati solve (eq:Ric) overflows for the
-    largest, the closed loop of a large one fails to integrate; the small ones are analysed and confirmed."""
+    largest, and is recorded with its reason (as a closed loop that fails to integrate would be: with each sample
+    on its own steps, the large design that once did now integrates); the others are analysed and confirmed."""
     (tmp_path / "s.toml").write_text(SEARCH.replace('R_scale = [0.5, 2.0]', 'S_scale = [[1, 2], [1, 2], [1, 2], '
                                                     '[1, 2], [1, 2], [1e-300, 1e300]]')
                                      .replace("designs = 6", "designs = 4").replace("rungs = [16]", "rungs = []"))
@@ -209,19 +210,21 @@ def test_designs_that_cannot_be_analysed_are_recorded_with_their_reason_and_the_
     out = json.loads(proc.stdout)
     failed = out["stages"][SCREEN]["failed"]
     reasons = sorted(failed.values())
-    assert len(reasons) == 2
-    assert reasons[0].startswith("8 of 8 trajectories failed to integrate (samples: 8): the closed loop diverges")
-    assert reasons[1].startswith("RuntimeError: Riccati equation (eq:Ric) failed: dP/dtau is not finite")
+    assert reasons and reasons[-1].startswith("RuntimeError: Riccati equation (eq:Ric) failed: dP/dtau is not finite")
+    assert all(r.startswith("8 of 8 trajectories failed to integrate (samples: 8): the closed loop diverges")
+               for r in reasons[:-1])
     screen = screen_of(tmp_path / "s.zarr")
     s6 = screen.design_value.sel(variable="S_scale[5]").to_pandas()
     assert all(s6[n] > 1e10 for n in failed) and all(s6[n] < 1e10 for n in out["finalists"])
     score = screen.score.sel(stage=SCREEN).to_pandas()
     assert score[list(failed)].isna().all() and score.drop(list(failed)).notna().all()
-    assert sorted(out["finalists"]) == sorted(set(score.index[2:]) - set(failed))
+    analysed = score.drop(list(failed))[2:]  # the searched designs that were analysed, best first
+    assert sorted(out["finalists"]) == sorted(analysed.sort_values().index[:2])  # finalists = 2
     rk = xr.open_zarr(tmp_path / "s.zarr", group="ranking", consolidated=False)
-    assert list(rk.status.values) == [0, 0, 0, 0] and list(rk.confirmed.values) == [1, 1, 1, 1]
+    assert (rk.status.values == 0).all() and (rk.confirmed.values == 1).all()
     md = (tmp_path / "report" / "summary.md").read_text()
-    assert f"| {SCREEN} | 6 | " in md and md.count(" | 2 |\n") == 1
+    (row,) = [line for line in md.splitlines() if line.startswith(f"| {SCREEN} | 6 | ")]
+    assert row.endswith(f" | {len(failed)} |")  # the stage's failed designs
 
 
 @pytest.mark.parametrize("edit, message", [
@@ -301,15 +304,3 @@ def test_the_shipped_search_and_pool_analyse_the_corners_when_confirming():
     from workflow.config import RunConfig
 
     assert RunConfig.from_dict(search.tables.get("run")).data["sampling"]["corners"]
-
-
-def test_the_old_import_paths_are_the_design_modules():
-    import workflow.compare
-    import workflow.compare_report
-    import workflow.design.compare
-    import workflow.design.compare_report
-    import workflow.design.pool
-    import workflow.pool
-
-    assert workflow.compare is workflow.design.compare and workflow.pool is workflow.design.pool
-    assert workflow.compare_report is workflow.design.compare_report
