@@ -163,15 +163,19 @@ def tidy_leftovers(path: str | Path) -> list[str]:
     """Remove what killed writers left in the store at ``path``: groups under their temporary names
     (``<group>.partial``, ``<group>.removed-<pid>``); never read as groups, they only take space. The
     caller holds the store's lock. The names removed."""
+    gone = []
+    for f in leftovers(path):
+        shutil.rmtree(f, ignore_errors=True)
+        gone.append(str(f.relative_to(path)))
+    return gone
+
+
+def leftovers(path: str | Path) -> list[Path]:
+    """The folders of groups that killed writers left under their temporary names (:func:`tidy_leftovers`)."""
     import re
 
-    gone = []
-    for folder in [Path(path), *Path(path).glob("*/")]:
-        for f in folder.iterdir() if folder.is_dir() else []:
-            if f.is_dir() and re.search(r"\.(partial|removed-\d+)$", f.name):
-                shutil.rmtree(f, ignore_errors=True)
-                gone.append(str(f.relative_to(path)))
-    return gone
+    return [f for folder in [Path(path), *Path(path).glob("*/")] for f in (folder.iterdir() if folder.is_dir() else [])
+            if f.is_dir() and re.search(r"\.(partial|removed-\d+)$", f.name)]
 
 
 def _replace(path: Path, group: str, new: Path | None) -> None:

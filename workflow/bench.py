@@ -165,13 +165,15 @@ def user_runs(samples: int, validation_samples: int, workers: int | None, store_
     """What a user sees: the wall clock of fresh ``sts-reach run`` processes (store and report), each beside
     the machine check measured just before it: "first" with an empty numba cache (after ``pip install``
     alone: every kernel compiles in the run's workers); "after_compile", the first run after ``sts-reach
-    compile`` (what ``make install`` ends with; its seconds in "compile_s"); "warm", the next run."""
+    compile`` (what ``make install`` ends with; its seconds in "compile_s"); "warm", the next run; "rerun",
+    the warm run again on its finished store and report (:mod:`workflow.finished`)."""
     import subprocess
     import sys
 
     out: dict = {}
     with tempfile.TemporaryDirectory(dir=store_dir) as tmp:
-        for name, cache in (("first", "empty"), ("after_compile", "installed"), ("warm", "installed")):
+        for name, cache, store in (("first", "empty", "first"), ("after_compile", "installed", "after_compile"),
+                                   ("warm", "installed", "warm"), ("rerun", "installed", "warm")):
             env = {**os.environ, "NUMBA_CACHE_DIR": f"{tmp}/numba-cache-{cache}"}
             if name == "after_compile":
                 start = time.perf_counter()
@@ -179,8 +181,8 @@ def user_runs(samples: int, validation_samples: int, workers: int | None, store_
                                check=True, cwd=tmp)
                 out["compile_s"] = round(time.perf_counter() - start, 2)
             check = machine_check()
-            cmd = [sys.executable, "-m", "workflow.cli", "run", "--store", f"{tmp}/{name}.zarr", "--out",
-                   f"{tmp}/{name}-report", "--samples", str(samples), "--validation-samples", str(validation_samples)]
+            cmd = [sys.executable, "-m", "workflow.cli", "run", "--store", f"{tmp}/{store}.zarr", "--out",
+                   f"{tmp}/{store}-report", "--samples", str(samples), "--validation-samples", str(validation_samples)]
             cmd += ["--workers", str(workers)] if workers else []
             start = time.perf_counter()
             proc = subprocess.run(cmd, env=env, capture_output=True, text=True, cwd=tmp)

@@ -153,14 +153,16 @@ def _start_workers_early(args, drawing: bool) -> None:
 
 
 def cmd_run(args) -> int:
+    overrides = {"sampling.samples": args.samples, "sampling.validation_samples": args.validation_samples,
+                 "problem.model": _model_path(args)}
+    if not args.verify and _answered_from_store(args, overrides):
+        return verdict_status(args.store)
     _start_workers_early(args, drawing=not args.no_report)  # the report's figures are drawn on the workers
     from .config import ConfigError, RunConfig
     from .pipeline import run_analysis
 
     try:
-        config = RunConfig.from_file(args.config, **{"sampling.samples": args.samples,
-                                                     "sampling.validation_samples": args.validation_samples,
-                                                     "problem.model": _model_path(args)})
+        config = RunConfig.from_file(args.config, **overrides)
     except ConfigError as exc:
         return _mistakes("sts-reach: configuration error", exc)
     _check_outputs(args)
@@ -178,12 +180,40 @@ def cmd_run(args) -> int:
               flush=True)
         # the report while the cluster is up: its workers draw the figures
         return 0 if args.no_report else cmd_report(argparse.Namespace(store=args.store, out=args.out, config=config,
-                                                                       executor=executor))
+                                                                       executor=executor, stamp=True))
 
     rc = _on_cluster(args, work)
     if rc:
         return rc
     return verdict_status(args.store)
+
+
+def _answered_from_store(args, overrides: dict) -> bool:
+    """A finished store's rerun (:mod:`workflow.finished`): when the store holds every group this configuration
+    asks, undamaged, and --out its report as drawn for it, the run's record and lines come from the store, with no
+    cluster, no reference and no drawing. Anything else (or anything unreadable) is the full run's to find."""
+    from .config import RunConfig
+    from .finished import report_current, store_finished
+
+    try:
+        config = RunConfig.from_file(args.config, describe=False, **overrides)
+        if not (store_finished(config, args.store) and (args.no_report or report_current(config, args.store, args.out))):
+            return False
+        from storage.store import store_attrs
+
+        from .pipeline import sample_groups
+
+        bounds = store_attrs(Path(args.store) / "bounds")
+    except Exception:  # noqa: BLE001 -- a probe that only reads: the full run meets the same and says what it is
+        return False
+    groups = sample_groups(config)
+    _say(f"run: {args.store} holds every group of this configuration, undamaged"
+         + ("" if args.no_report else f", and {args.out} its report") + "; nothing to compute or draw "
+         "(--verify reads every chunk back)")
+    print(json.dumps({"store": str(args.store), "timings_s": {}, "vertices": json.loads(bounds.get("vertices", "{}")),
+                      "failed_samples": bounds.get("failed_samples", 0), "computed_chunks": {g: 0 for g in groups},
+                      "repaired_chunks": {}, "removed_groups": {}, "integration_processes": {}}, indent=2), flush=True)
+    return True
 
 
 def verdict_status(store) -> int:
@@ -283,6 +313,10 @@ def cmd_report(args) -> int:
     except StoreError as exc:  # damaged, or a run holds it
         print(f"sts-reach: {exc}", file=sys.stderr)
         return 3
+    if getattr(args, "stamp", False):  # a run's report: the next run of the same finished store draws nothing
+        from .finished import stamp_report
+
+        stamp_report(args.config, args.store, args.out, files)
     print(f"report: {len(files)} files in {args.out}", file=sys.stderr)
     return 0
 

@@ -241,10 +241,11 @@ class RunConfig:
         return config
 
     @classmethod
-    def from_file(cls, path: str | Path | None = None, **overrides: Any) -> "RunConfig":
+    def from_file(cls, path: str | Path | None = None, describe: bool = True, **overrides: Any) -> "RunConfig":
         if path is None:
-            return cls.from_dict(None, **overrides)
-        return cls.from_dict(read_toml_file(path, "configuration", ConfigError), base=Path(path).parent, **overrides)
+            return cls.from_dict(None, describe=describe, **overrides)
+        return cls.from_dict(read_toml_file(path, "configuration", ConfigError), base=Path(path).parent,
+                             describe=describe, **overrides)
 
     def to_json(self) -> str:
         return json.dumps(self.data, sort_keys=True, separators=(",", ":"))
@@ -269,6 +270,14 @@ class RunConfig:
         if "model" in data["problem"]:
             data = {**data, "problem": {**data["problem"], "model": {"equations": data["problem"]["model"]["equations"]}}}
         return hashlib.sha256(json.dumps(data, sort_keys=True, separators=(",", ":")).encode()).hexdigest()[:16]
+
+    @property
+    def run_key(self) -> str:
+        """The whole configuration, its questions included (a model file by its source), with the sts-reach
+        version: what was answered and drawn for it is this run's (:mod:`workflow.finished`)."""
+        from .pipeline import package_version
+
+        return hashlib.sha256(f"{package_version()}\n{self.to_json()}".encode()).hexdigest()[:16]
 
     def __getitem__(self, section: str) -> dict:
         return self.data[section]

@@ -107,10 +107,13 @@ def sample_groups(config: RunConfig) -> list[str]:
     return ["samples"] + (["validation"] if s["validation_samples"] else []) + (["corners"] if s["corners"] else [])
 
 
-def derived_groups_wanted(config: RunConfig) -> list[str]:
-    """The groups after the integrations that the configuration asks for, in the order they are written."""
+def derived_groups_wanted(config: RunConfig, requirements: bool | None = None) -> list[str]:
+    """The groups after the integrations that the configuration asks for, in the order they are written
+    (``requirements``: whether it asks any, when known without building the description)."""
+    if requirements is None:
+        requirements = bool(getattr(config, "requirements", ()))
     on = {"convergence": config["trust"]["convergence"], "falsified": config["falsification"]["enabled"],
-          "sensitivity": config["sensitivity"]["enabled"], "requirements": bool(getattr(config, "requirements", ())),
+          "sensitivity": config["sensitivity"]["enabled"], "requirements": requirements,
           "guaranteed": config["trust"]["guaranteed"]}
     return ["bounds", *[g for g in DERIVED_GROUPS[1:] if on[g]]]
 

@@ -174,6 +174,7 @@ def requirements_phase(config: RunConfig, store: Store, executor, record, log, e
 
     ds = requirements_dataset(config, store, reqs, margins, nearest, state, k_validation, M, simulations, rtol, atol)
     attrs = {"requirements": json.dumps([r.to_dict() for r in reqs]), "requirements_key": config.requirements_key,
+             "run_key": config.run_key,
              "bounds": store.final_group(), "bounds_state": state, "contradicted": json.dumps(contradicted),
              "M": M, "beta": tr["beta"], "searched": json.dumps([reqs[i].name for i in searched]),
              "seconds": round(time.perf_counter() - start, 3)}
