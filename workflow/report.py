@@ -196,7 +196,9 @@ def _markdown(summary: dict[str, Any], paper: bool) -> str:
     if repairs:
         L += ["**Repaired**: damaged data found and computed again: " + "; ".join(repairs) + ".", ""]
     L += requirements_markdown(summary.get("requirements"))
+    L += final_bounds_markdown(summary.get("final_bounds"))
     claims = summary.get("claims") or []
+    L += ["## Claims", ""]
     if paper:
         L += ["Headline results beside the paper's (Narvaez-Aroche et al., DSCC 2018). Angles in degrees. "
               "`verdict` applies the stated criterion (see `sts_core.systems.sts.claims`); a claim that does not hold needs an "
@@ -280,6 +282,27 @@ def _markdown(summary: dict[str, Any], paper: bool) -> str:
     return "\n".join(L) + "\n"
 
 
+
+
+def final_bounds_markdown(rows: list[dict] | None) -> list[str]:
+    """The report's table of the final bounds: at t_f beside the nominal, and the widest over the motion."""
+    if not rows:
+        return []
+    L = ["## The final bounds", "",
+         "The final over-approximation, the bounds the verdict above speaks of (the refined ones when the "
+         f"refinement ran), in display units: at t_f = {rows[0]['t_f']:g} s beside the nominal trajectory (every "
+         "parameter at its nominal value), and its largest width over the motion.", "",
+         "| quantity | component | nominal at t_f | lower at t_f | upper at t_f | width at t_f | largest width (at t) |",
+         "|---|---|---|---|---|---|---|"]
+    for r in rows:
+        unit = "" if r["unit"] in ("1", "") else f" {r['unit']}"
+
+        def cell(v):  # a value 1e-9 of the widest bound from zero is the integration's zero (x̂'s 1e-17 rad/s)
+            return "—" if v is None else _fmt(0.0 if abs(v) <= 1e-9 * r["width_max"] else v) + unit
+
+        L.append(f"| {r['symbol']} | {r['component']} | {cell(r['nominal_t_f'])} | {cell(r['lower_t_f'])} | "
+                 f"{cell(r['upper_t_f'])} | {cell(r['width_t_f'])} | {cell(r['width_max'])} (t = {r['t_width_max']:g} s) |")
+    return L + [""]
 
 
 def requirements_markdown(rows: list[dict] | None) -> list[str]:
@@ -567,6 +590,7 @@ def write_report(groups: dict[str, xr.Dataset], out_dir: Path, *, claims: list[d
         "system": system,
         "verdict": verdict or [],
         "requirements": req_rows,
+        "final_bounds": S.final_bounds_rows(d, comps),
         "claims": rows,
         "containment": contain,
         "timings": timings,

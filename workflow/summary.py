@@ -136,6 +136,27 @@ def report_data(source: Mapping[str, xr.Dataset] | xr.DataTree | ReportData) -> 
     return ReportData(t, nominal, lower, upper, f_lower, f_upper, values, n_validation, n_failed, groups)
 
 
+def final_bounds_rows(d: ReportData, comps: Mapping[str, Any]) -> list[dict[str, Any]]:
+    """The final over-approximation (the refined bounds when the refinement ran, eq. (20)-(21) else), one row a
+    component in its display unit: the nominal value and the bounds at t_f, and the widest the bounds get."""
+    rows = []
+    for sym, _ in SYMBOLS:
+        lower = d.f_lower[sym] if d.f_lower[sym] is not None else d.lower[sym]
+        upper = d.f_upper[sym] if d.f_upper[sym] is not None else d.upper[sym]
+        if lower is None or upper is None:
+            continue
+        nominal = d.nominal[sym]
+        for k, name in enumerate(comps[sym].names):
+            scale, unit = comps[sym].display(k)
+            width = (upper[:, k] - lower[:, k]) * scale
+            j = int(np.argmax(width))
+            rows.append({"symbol": sym, "component": name, "unit": unit, "t_f": float(d.t[-1]),
+                         "nominal_t_f": None if nominal is None else float(nominal[-1, k] * scale),
+                         "lower_t_f": float(lower[-1, k] * scale), "upper_t_f": float(upper[-1, k] * scale),
+                         "width_t_f": float(width[-1]), "width_max": float(width[j]), "t_width_max": float(d.t[j])})
+    return rows
+
+
 def drawn_indices(n: int, outside: np.ndarray, limit: int) -> np.ndarray:
     """At most ``limit`` of ``n`` trajectory indices: those in ``outside`` (leaving the bounds) first,
     then evenly spaced others."""

@@ -166,6 +166,28 @@ def test_summary_numbers(report, groups):
     assert "| claim | paper | ours | verdict" in md and "dzeta_effect.png" in md
 
 
+def test_the_final_bounds_table_reads_the_refined_bounds_in_display_units(report, groups):
+    """Every component's row: the falsified (final) bounds at t_f and their widest, in the display unit (deg for
+    an angle stored in rad), and the table right after the verdict, before the claims and the diagnostics."""
+    out, _, summary = report
+    rows = summary["final_bounds"]
+    assert [(r["symbol"], r["component"]) for r in rows] == (
+        [("x", n) for n in STATE_NAMES] + [("y", n) for n in OUTPUT_NAMES] + [("u", n) for n in INPUT_NAMES])
+    f, ref = groups["falsified"], groups["reference"]
+    t = ref["time"].values
+    theta2 = next(r for r in rows if r["component"] == "theta2")
+    assert theta2["unit"] == "deg"
+    assert theta2["upper_t_f"] == pytest.approx(np.degrees(f["x_upper"].values[-1, 1]), rel=1e-12)
+    assert theta2["nominal_t_f"] == pytest.approx(np.degrees(ref["x_hat"].values[-1, 1]), rel=1e-12)
+    width = np.degrees(f["x_upper"].values[:, 1] - f["x_lower"].values[:, 1])
+    assert theta2["width_max"] == pytest.approx(width.max()) and theta2["t_width_max"] == t[np.argmax(width)]
+    fy = next(r for r in rows if r["component"] == "F_y")
+    assert fy["lower_t_f"] == pytest.approx(f["u_lower"].values[-1, 3]) and fy["unit"] == "N"
+    md = (out / "summary.md").read_text()
+    assert md.index("## The final bounds") < md.index("## Claims") < md.index("## Validation")
+    assert f"| x | theta2 | {theta2['nominal_t_f']:.4g} deg | {theta2['lower_t_f']:.4g} deg |" in md
+
+
 def test_violation_and_failure_are_counted(groups, tmp_path):
     g = dict(groups)
     val = groups["validation"].copy(deep=True)
