@@ -21,6 +21,7 @@ import tomllib
 from dataclasses import dataclass
 from functools import cached_property
 from importlib import import_module
+from importlib.metadata import PackageNotFoundError, version
 from pathlib import Path
 from typing import Any
 
@@ -201,6 +202,14 @@ def read_toml_file(path: str | Path, what: str, error: type[Exception]) -> dict:
         raise error(f"{path}: cannot read the {what} ({exc.strerror})") from None
 
 
+def package_version() -> str:
+    """The installed sts-reach's version ("unknown" from a source tree without metadata)."""
+    try:
+        return version("sts-reach")
+    except PackageNotFoundError:
+        return "unknown"
+
+
 @dataclass(frozen=True, eq=False)
 class RunConfig:
     """A validated run configuration. ``data`` is the complete, canonical dictionary."""
@@ -275,8 +284,6 @@ class RunConfig:
     def run_key(self) -> str:
         """The whole configuration, its questions included (a model file by its source), with the sts-reach
         version: what was answered and drawn for it is this run's (:mod:`workflow.finished`)."""
-        from .pipeline import package_version
-
         return hashlib.sha256(f"{package_version()}\n{self.to_json()}".encode()).hexdigest()[:16]
 
     def __getitem__(self, section: str) -> dict:

@@ -19,6 +19,7 @@ from storage.schema import SCHEMA_VERSION
 from storage.store import Store, leftovers, store_attrs
 
 from .config import RunConfig
+from .files import write_file
 from .pipeline import DERIVED_GROUPS, derived_groups_wanted, sample_groups
 
 STAMP = ".sts-reach-report.json"  # in the report's folder: the store, the configuration and the files it was drawn for
@@ -78,6 +79,4 @@ def stamp_report(config: RunConfig, store_path: str | Path, out: str | Path, fil
     out = Path(out)
     stamp = {"store": str(Path(store_path).resolve()), "run_key": config.run_key, "groups": group_stamp(store_path),
              "files": {str(Path(f).relative_to(out)): Path(f).stat().st_size for f in files}}
-    tmp = out / f"{STAMP}.{os.getpid()}"
-    tmp.write_text(json.dumps(stamp, indent=1, sort_keys=True), encoding="utf-8")
-    os.replace(tmp, out / STAMP)
+    write_file(out / STAMP, json.dumps(stamp, indent=1, sort_keys=True))

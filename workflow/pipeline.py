@@ -15,7 +15,6 @@ import time
 import warnings
 from collections.abc import Iterator
 from dataclasses import dataclass, field
-from importlib.metadata import PackageNotFoundError, version
 from pathlib import Path
 
 import numpy as np
@@ -30,20 +29,13 @@ from sts_core.validation import Witnesses
 from storage.lock import RunLock
 from storage.store import Store, make_dataset, tidy_leftovers
 
-from .config import RunConfig
+from .config import RunConfig, package_version
 from .tasks import (check_chunk, falsification_start, packed_config, run_chunk, segment_sensitivity_bounds,
-                    simulate_vertices, warm_up_run)
+                    simulate_vertices, systems, warm_up_run)
 
 VERTEX_CHUNK = 256
 DERIVED_GROUPS = ("bounds", "convergence", "falsified", "sensitivity", "requirements", "guaranteed")  # from the samples
 BOUNDS_WINDOW = 64  # sample chunks of stored bounds read at a time
-
-
-def package_version() -> str:
-    try:
-        return version("sts-reach")
-    except PackageNotFoundError:
-        return "unknown"
 
 
 @dataclass
@@ -61,12 +53,6 @@ class RunRecord:
 
     def phase(self, name: str, start: float) -> None:
         self.timings[name] = round(time.perf_counter() - start, 3)
-
-
-def systems(config: RunConfig) -> tuple[tuple[str, str, slice], ...]:
-    """(symbol, dimension, slice of the stacked [x, y, u]) for x, y and u, from the description."""
-    sl = config.description.slices
-    return tuple((sym, dim, sl[sym]) for sym, dim in SYMBOLS)
 
 
 def open_store(config: RunConfig, store_path: str | Path) -> Store:

@@ -19,7 +19,6 @@ Datasets (as stored, see ``storage/schema.py``: angles in radians) and writes in
 from __future__ import annotations
 
 import json
-import os
 import pickle
 import time as _time
 from pathlib import Path
@@ -33,12 +32,12 @@ from sts_core.description import SYMBOLS, Components, ProblemDescription
 from storage.store import open_group, store_attrs
 
 from . import figures as F
+from .files import DPI, png_bytes, write_file
 from . import summary as S
 from .summary import drawn_indices  # noqa: F401 (re-exported: the report's choice of drawn trajectories)
 
 __all__ = ["write_report", "report_from_store", "drawn_indices", "figure_captions", "PAPER_TIMINGS_H"]
 
-DPI = 110
 
 # The paper's timings (section "Numerical application"), printed beside ours for the STS system only.
 PAPER_TIMINGS_H = {"total": 5.9, "sensitivities (500 samples)": 1.05, "S^x bounds and r^x": 1.92,
@@ -90,30 +89,6 @@ def _fmt(v: Any, digits: int = 4) -> str:
     if isinstance(v, Mapping):
         return ", ".join(f"{k}: {_fmt(x, digits)}" for k, x in v.items())
     return str(v).replace("|", "\\|")
-
-
-def write_file(path: Path, data: bytes | str) -> Path:
-    """A report file written whole or not at all (under a temporary name, then renamed): a run killed while
-    writing it leaves the previous file, never half of one."""
-    from storage.faults import hold_point
-
-    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
-    if isinstance(data, str):
-        tmp.write_text(data, encoding="utf-8")
-    else:
-        tmp.write_bytes(data)
-    os.replace(tmp, path)
-    hold_point(f"report:{path.name}")
-    return path
-
-
-def png_bytes(fig: Figure, dpi: int = DPI) -> bytes:
-    """The figure drawn as a PNG file's bytes."""
-    import io
-
-    buffer = io.BytesIO()
-    fig.savefig(buffer, dpi=dpi, format="png")
-    return buffer.getvalue()
 
 
 class _Drawing:

@@ -17,6 +17,7 @@ import numpy as np
 
 from sts_core import integrate
 from sts_core.bounds import sampled_bounds
+from sts_core.description import SYMBOLS
 from storage.store import Store
 
 from .config import RunConfig
@@ -113,42 +114,10 @@ def run_chunk(store_path: str, config_json: str, group: str, chunk: int, threads
             "pid": os.getpid()}
 
 
-def analyse_design(store_path: str, config_json: str, threads: int | None = 1) -> dict:
-    """One design's whole analysis in this process, as ``sts-reach run --serial`` makes it (resuming its store):
-    its problem, its integrations, its derived groups; a search's designs are each one such task, so that
-    the client does nothing per design. Returns its status ("analysed" or "failed"), the reason, the chunks
-    computed per group and the seconds; never raises for the design's own failure."""
-    from storage.lock import RunLock
-
-    from .executors import SerialExecutor
-    from .pipeline import (RunRecord, derived_groups, final_bounds, integration_failures, integration_tasks,
-                           package_version, sample_groups)
-
-    limit_threads(threads)
-    start = time.perf_counter()
-    out = {"status": "failed", "reason": "", "computed_chunks": {}, "pid": os.getpid()}
-    try:  # its problem: for STS the Riccati solve, which a design's weights can make fail
-        config = load_config(config_json)
-    except Exception as exc:  # a failed design is data: no store is made for it
-        return {**out, "reason": f"{type(exc).__name__}: {exc}", "seconds": round(time.perf_counter() - start, 3)}
-    store = Store.open_or_create(store_path, config.identity, config.hash, package_version())
-    record = RunRecord()
-    with RunLock(store.path):
-        for task in integration_tasks(config, store, record, lambda m: None):
-            record.task_summaries.append(run_chunk(*task, threads=threads))
-        out["computed_chunks"] = {g: len(c) for g, c in record.computed_chunks.items()}
-        reason = integration_failures(store, sample_groups(config))
-        if reason:
-            out["reason"] = reason
-        else:
-            try:
-                serial = SerialExecutor()
-                serial.threads, serial.show_progress = threads, False
-                derived_groups(config, store, serial, record, lambda m: None)
-                out.update(status="analysed", final=final_bounds(store))  # the client reads no store
-            except Exception as exc:
-                out["reason"] = f"{type(exc).__name__}: {exc}"
-    return {**out, "timings": dict(record.timings), "seconds": round(time.perf_counter() - start, 3)}
+def systems(config: RunConfig) -> tuple[tuple[str, str, slice], ...]:
+    """(symbol, dimension, slice of the stacked [x, y, u]) for x, y and u, from the description."""
+    sl = config.description.slices
+    return tuple((sym, dim, sl[sym]) for sym, dim in SYMBOLS)
 
 
 def chunk_summaries(config: RunConfig, x: np.ndarray, S_x: np.ndarray, p: np.ndarray, status: np.ndarray
@@ -350,7 +319,6 @@ def check_chunk(store_path: str, config_json: str, group: str, chunk: int, bound
     samples leaving each of x, y, u and any of them."""
     from sts_core.validation import excess, tolerance, witnesses
 
-    from .pipeline import systems
 
     limit_threads(threads)
     config = load_config(config_json)
@@ -388,7 +356,6 @@ def falsification_start(config_json: str, start: np.ndarray, S_lower: np.ndarray
 def trajectory_hull(store_path: str, config_json: str, threads: int | None = 1) -> dict[str, np.ndarray]:
     """The Monte Carlo hull of a run's sampled trajectories: elementwise min and max of [x, y, u] over
     the successful samples of P_b and P_s, chunk by chunk; {"x_lower": (T, n_x), ...}."""
-    from .pipeline import systems
 
     limit_threads(threads)
     config = load_config(config_json)

@@ -116,6 +116,42 @@ def write_comparison(pool: Pool, root: Path, stores: dict[str, Store], record: C
     record.phase("ranking", start)
 
 
+def analyse_design(store_path: str, config_json: str, threads: int | None = 1) -> dict:
+    """One design's whole analysis in this process, as ``sts-reach run --serial`` makes it (resuming its store):
+    its problem, its integrations, its derived groups; a search's designs are each one such task, so that
+    the client does nothing per design. Returns its status ("analysed" or "failed"), the reason, the chunks
+    computed per group and the seconds; never raises for the design's own failure."""
+    from ..executors import SerialExecutor
+    from ..pipeline import final_bounds, integration_failures, sample_groups
+    from ..tasks import limit_threads, load_config, run_chunk
+
+    limit_threads(threads)
+    start = time.perf_counter()
+    out = {"status": "failed", "reason": "", "computed_chunks": {}, "pid": os.getpid()}
+    try:  # its problem: for STS the Riccati solve, which a design's weights can make fail
+        config = load_config(config_json)
+    except Exception as exc:  # a failed design is data: no store is made for it
+        return {**out, "reason": f"{type(exc).__name__}: {exc}", "seconds": round(time.perf_counter() - start, 3)}
+    store = Store.open_or_create(store_path, config.identity, config.hash, package_version())
+    record = RunRecord()
+    with RunLock(store.path):
+        for task in integration_tasks(config, store, record, lambda m: None):
+            record.task_summaries.append(run_chunk(*task, threads=threads))
+        out["computed_chunks"] = {g: len(c) for g, c in record.computed_chunks.items()}
+        reason = integration_failures(store, sample_groups(config))
+        if reason:
+            out["reason"] = reason
+        else:
+            try:
+                serial = SerialExecutor()
+                serial.threads, serial.show_progress = threads, False
+                derived_groups(config, store, serial, record, lambda m: None)
+                out.update(status="analysed", final=final_bounds(store))  # the client reads no store
+            except Exception as exc:
+                out["reason"] = f"{type(exc).__name__}: {exc}"
+    return {**out, "timings": dict(record.timings), "seconds": round(time.perf_counter() - start, 3)}
+
+
 def analyse_designs(pool: Pool, root: Path, executor, record: ComparisonRecord, log: Callable[[str], None],
                     quiet_executor=None) -> dict[str, Store]:
     """Every design of ``pool`` analysed into ``root``/designs (resuming what is there): the integrations of
@@ -186,11 +222,10 @@ def analyse_designs(pool: Pool, root: Path, executor, record: ComparisonRecord, 
 def analyse_each_design(pool: Pool, root: Path, executor, record: ComparisonRecord,
                         log: Callable[[str], None]) -> dict[str, Store]:
     """Every design of ``pool`` analysed into ``root``/designs as one task per design
-    (:func:`~workflow.tasks.analyse_design`: its problem, integrations and derived groups on one worker),
+    (:func:`analyse_design`: its problem, integrations and derived groups on one worker),
     for many small designs (a search's screen): the client does nothing per design, the cluster's workers
     share the designs. The stores of the analysed designs; each design's status, reason and work in
     ``record.designs``. The caller holds the root's lock."""
-    from ..tasks import analyse_design
 
     start = time.perf_counter()
     todo = [d for d in pool.designs if not d.error]

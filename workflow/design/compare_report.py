@@ -15,7 +15,7 @@ import xarray as xr
 from storage.store import store_attrs
 
 from ..config import RunConfig
-from ..report import png_bytes, write_file
+from ..files import png_bytes, write_file
 from ..summary import claims_rows, to_jsonable
 
 DISAGREE_RANKS = 1  # designs whose two ranks differ by this much or more are discussed

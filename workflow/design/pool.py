@@ -268,7 +268,7 @@ def pool_from_tables(raw: dict, where: str, folder: Path | None = None, base: Ru
                      overrides: dict[str, Any] | None = None, describe: bool = True) -> Pool:
     """A pool from its TOML tables (``where`` names it in messages; ``folder``: what its paths are relative to),
     as :func:`load_pool` reads one from a file. ``describe`` False: each design's problem built where it is
-    analysed (:func:`workflow.tasks.analyse_design`), a design it fails for failing there."""
+    analysed (:func:`workflow.design.compare.analyse_design`), a design it fails for failing there."""
     unknown = sorted(set(raw) - set(TOP_KEYS))
     if unknown:
         raise PoolError(f"{where}: key {unknown[0]!r}: unknown (known: {', '.join(TOP_KEYS)})")

@@ -17,7 +17,7 @@ from matplotlib.figure import Figure
 
 from sts_core import ranking
 
-from ..report import png_bytes, write_file
+from ..files import png_bytes, write_file
 from ..summary import to_jsonable
 from .compare_report import comparison_report, comparison_summary, design_config
 

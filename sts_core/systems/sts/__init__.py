@@ -6,12 +6,12 @@ LQR, the closed loop, the CoM output map, the paper's parameters and claims — 
 from .closed_loop import STSClosedLoop
 from .com import output_sensitivity, zeta, zeta_and_jacobians
 from .dynamics import f, f_and_jacobians
-from .lqr import LQRGain, check_weights, linearise
+from .lqr import LQRGain, check_weights
 from .variables import INPUT_NAMES, INPUT_UNITS, OUTPUT_NAMES, OUTPUT_UNITS, STATE_NAMES, STATE_UNITS
 from .parameters import PARAM_NAMES, PARAM_UNITS, authors_data, paper_box
 from .planning import MotionPlan, cubic_blend
 from .problem import STSProblem, paper_problem
-from .reference import Reference, TabulatedReference
+from .reference import Reference, TabulatedReference, linearise
 from .allocation import allocate
 from .claims import Claim, headline_claims
 from .plugin import description

@@ -6,22 +6,14 @@ from dataclasses import dataclass
 
 import numpy as np
 from ...lqr import DenseTable, check_weights as _check_weights, solve_riccati
-from .dynamics import f_and_jacobians
 from .kernels import riccati_rhs
-from .reference import Reference, TabulatedReference
+from .reference import TabulatedReference
 
 
 def check_weights(Q: np.ndarray, R: np.ndarray, S: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Q, S symmetric positive semi-definite (6×6) and R symmetric positive definite (4×4), else ValueError
     (:func:`sts_core.lqr.check_weights` at the STS system's sizes)."""
     return _check_weights(Q, R, S, 6, 4)
-
-
-def linearise(reference: Reference, t: np.ndarray):
-    """A(t) = ∂f/∂x, B1(t) = ∂f/∂p, B2(t) = ∂f/∂u at (x̂(t), p̂, û(t)) (`eq:LTV`), exact Jacobians."""
-    x_hat, u_hat = reference(t)
-    _, A, B2, B1 = f_and_jacobians(x_hat, reference.p_hat, u_hat)
-    return A, B1, B2
 
 
 @dataclass(frozen=True, eq=False)

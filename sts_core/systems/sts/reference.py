@@ -8,7 +8,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from .allocation import allocate
-from .dynamics import _columns
+from .dynamics import _columns, f_and_jacobians
 from .closed_forms import compiled_dynamics_values
 from .planning import MotionPlan
 
@@ -60,7 +60,6 @@ class TabulatedReference:
         from scipy.interpolate import PPoly, make_interp_spline
         from scipy.optimize import brentq
 
-        from .lqr import linearise
 
         tf = self.reference.tf
         free = Reference(self.reference.plan, self.reference.input_weights, None)
@@ -106,3 +105,10 @@ class TabulatedReference:
         out = self._table(t.ravel()).reshape(t.shape + (70,))
         return (out[..., :6], out[..., 6:10], out[..., 10:46].reshape(t.shape + (6, 6)),
                 out[..., 46:].reshape(t.shape + (6, 4)))
+
+
+def linearise(reference: Reference, t: np.ndarray):
+    """A(t) = ∂f/∂x, B1(t) = ∂f/∂p, B2(t) = ∂f/∂u at (x̂(t), p̂, û(t)) (`eq:LTV`), exact Jacobians."""
+    x_hat, u_hat = reference(t)
+    _, A, B2, B1 = f_and_jacobians(x_hat, reference.p_hat, u_hat)
+    return A, B1, B2
