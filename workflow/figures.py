@@ -52,8 +52,9 @@ def panels(components: Components) -> tuple[tuple[str, str, float], ...]:
     for k, long_name in enumerate(components.long_names):
         scale, unit = components.display(k)
         label = components.label(k)
-        out.append((f"{label}: {long_name}", f"{label} [{unit}]".replace(" m]", r"$\cdot$m]") if unit == "N m"
-                    else f"{label} [{unit}]", scale))
+        named = long_name not in (label, components.names[k])  # a long name that only repeats the name says nothing
+        out.append((f"{label}: {long_name}" if named else label,
+                    f"{label} [{unit}]".replace(" m]", r"$\cdot$m]") if unit == "N m" else f"{label} [{unit}]", scale))
     return tuple(out)
 
 
@@ -189,8 +190,10 @@ def _legend_handles(n_drawn: int, n_valid: int, have_val: bool, have_fal: bool, 
     if have_val:
         extra = f" ({n_drawn} of {n_valid} drawn)" if n_drawn < n_valid else f" ({n_valid})"
         h.append(Line2D([], [], color=BLUE, lw=1.0, alpha=0.6, label="validation trajectories $P_s$" + extra))
-    if outside:
-        h.append(Line2D([], [], color="k", marker="x", ls="none", label="points outside the bounds"))
+    if outside:  # of the validation trajectories, outside the sampled bounds (the dashed ones contain them)
+        h.append(Line2D([], [], color="k", marker="x", ls="none",
+                        label="points outside the sampled bounds, before falsification" if have_fal
+                        else "points outside the bounds"))
     h.append(Line2D([], [], color=RED, lw=1.6, label=r"nominal ($\hat p$)"))
     return h
 
@@ -584,7 +587,8 @@ def sensitivity_figure(sensitivity: Any, components: Mapping[str, Components], *
             image = a.imshow(np.clip(data[k], 0.0, 1.0), aspect="auto", origin="lower", cmap="viridis", vmin=0.0,
                              vmax=1.0, interpolation="nearest", extent=(t[0], t[-1], -0.5, len(parameters) - 0.5))
             a.set_yticks(range(len(parameters)), parameters.names, fontsize=6)  # plain names: no mathtext, I1 ≠ l1
-            a.set_title(f"{sym}: {components[sym].names[k]} ({components[sym].long_names[k]})", fontsize=8, y=TITLE_Y)
+            name, long_name = components[sym].names[k], components[sym].long_names[k]
+            a.set_title(f"{sym}: {name}" + (f" ({long_name})" if long_name != name else ""), fontsize=8, y=TITLE_Y)
             a.tick_params(axis="x", labelsize=7)
     if image is not None:
         bar = fig.colorbar(image, ax=axes, fraction=0.02, pad=0.01, extend="max")

@@ -483,19 +483,6 @@ def write_report(groups: dict[str, xr.Dataset], out_dir: Path, *, claims: list[d
         n_valid = d.n_validation - d.n_failed
     drawn = min(n_loaded, max_drawn)
     val_txt = f"; blue: {drawn} of {n_valid} validation trajectories" if n_valid else ""
-    if n_loaded < n_valid:
-        notes.append(f"figures are drawn from {n_loaded} of the {n_valid} valid validation trajectories (every "
-                     "trajectory leaving the bounds first, then evenly spaced); containment counts all of them.")
-    if n_loaded > max_drawn:
-        notes.append(f"time-series figures draw {max_drawn} of the {n_loaded} validation trajectories "
-                     "(every trajectory leaving the bounds first, then evenly spaced); the CoM clouds show all "
-                     f"{n_loaded}.")
-    if d.n_failed:
-        notes.append(f"{d.n_failed} of {d.n_validation} validation samples failed to integrate; excluded from the "
-                     "figures and counted in the containment.")
-    if "falsified" in groups:
-        notes.append("dashed dark green: bounds after falsification (group 'falsified').")
-
     if description is None:
         from sts_core.systems.sts import plugin as sts
 
@@ -503,6 +490,19 @@ def write_report(groups: dict[str, xr.Dataset], out_dir: Path, *, claims: list[d
     else:
         comps, claims_fn, system = description.components, description.claims, description.name
     paper = system == "sts"  # the paper's system: its figures, figure labels and timings
+    if n_loaded < n_valid:
+        notes.append(f"figures are drawn from {n_loaded} of the {n_valid} valid validation trajectories (every "
+                     "trajectory leaving the bounds first, then evenly spaced); containment counts all of them.")
+    if n_loaded > max_drawn:
+        notes.append(f"time-series figures draw {max_drawn} of the {n_loaded} validation trajectories "
+                     "(every trajectory leaving the bounds first, then evenly spaced)"
+                     + (f"; the CoM clouds show all {n_loaded}." if paper else "."))
+    if d.n_failed:
+        notes.append(f"{d.n_failed} of {d.n_validation} validation samples failed to integrate; excluded from the "
+                     "figures and counted in the containment.")
+    if "falsified" in groups:
+        notes.append("dashed dark green: bounds after falsification (group 'falsified').")
+
 
     def series(sym: str, name: str, what: str, file: str) -> None:
         title = f"{what} over-approximations $[\\underline{{r^{sym}}}(t), \\overline{{r^{sym}}}(t)]$, $t \\in T_s$"

@@ -102,3 +102,16 @@ def test_sts_boxes_and_the_d_zoom_on_given_axes():
     assert axes[0].get_ylabel() == f"{sts.OUTPUTS.label(k)} [m/s]"
     t = data.t[(data.t >= 0.55 - 1e-9) & (data.t <= 0.70 + 1e-9)]
     np.testing.assert_allclose(axes[1].get_lines()[0].get_ydata(), np.interp(t, data.t, comp["correction"]))
+
+
+def test_a_panel_title_names_a_component_once_unless_its_long_name_says_more():
+    from sts_core.description import Components
+
+    comps = Components(names=("q1", "tau"), units=("rad", "N m"), long_names=("q1", "joint torque"),
+                       scale=(180 / np.pi, 1.0), display_units=("deg", "N m"))
+    (t1, y1, s1), (t2, y2, _) = F.panels(comps)
+    assert (t1, y1, s1) == ("q1", "q1 [deg]", pytest.approx(180 / np.pi))
+    assert t2 == "tau: joint torque" and y2 == r"tau [N$\cdot$m]"
+    fig = F.time_series_figure(_groups(), "x", sts.STATES)
+    titles = [a.get_title() for a in fig.axes if a.get_title()]
+    assert titles and all(t.split(": ")[0] != t.split(": ")[-1] for t in titles)

@@ -3,6 +3,7 @@ tied to the model's equations, bad files refused in one line, the shipped pendul
 hand-written plug-in, and a wrong hand-written Jacobian named before any work."""
 
 import json
+import re
 import textwrap
 from pathlib import Path
 
@@ -59,6 +60,13 @@ def test_the_example_runs_from_the_command_line_and_contains_a_brute_force_grid(
     assert summary["system"] == "msd" and list(summary["containment"]["x"]["fraction_inside_per_component"]) == ["x", "v"]
     md = (tmp_path / "report" / "summary.md").read_text()
     assert "paper" not in md.lower() and "LQR" not in md and "ours" not in md
+    # no word of the STS system in the report of another model, its text or its numbers' names (the title's
+    # "sts-reach" is the tool's name)
+    words = set(re.findall(r"[A-Za-zθτ_ẋẏζ]+", (md + json.dumps(summary)).replace("sts-reach", "")))
+    sts = {"STS", "sts", "CoM", "xCoM", "yCoM", "theta1", "theta2", "theta3", "tau_h", "tau_s", "F_x", "F_y", "θ1",
+           "orthosis", "chair", "seat", "stand", "Narvaez", "DSCC", "TCST", "dzeta", "zeta", "hip", "shoulder"}
+    assert words & sts == set()
+    assert {"x", "v", "force", "The", "final", "bounds"} <= words  # what it does say
 
 
 def test_a_changed_coefficient_refuses_the_store_naming_the_line(tmp_path):
