@@ -95,8 +95,8 @@ def sensitivity_phase(config: RunConfig, store: Store, record, log) -> None:
     bounds_from = store.final_group()
     S_lower, S_upper = (np.concatenate([store.read_region(bounds_from, f"S_{sym}_{side}", slice(None))
                                         for sym, _ in SYMBOLS], axis=1) for side in ("lower", "upper"))
-    store.write_group("sensitivity", sensitivity_dataset(config, m, S_lower, S_upper, bounds_from))
-    record.phase("sensitivity analysis", start)
+    store.write_group("sensitivity", sensitivity_dataset(config, m, S_lower, S_upper, bounds_from),
+                      attrs=record.phase("sensitivity analysis", start))
     log(f"sensitivity analysis: {m['x'].n} samples of P_b; the width shares from the group {bounds_from!r}")
 
 

@@ -51,8 +51,11 @@ class RunRecord:
     falsification: dict | None = None
     task_summaries: list[dict] = field(default_factory=list, repr=False)
 
-    def phase(self, name: str, start: float) -> None:
+    def phase(self, name: str, start: float) -> dict[str, str]:
+        """Record the seconds of the stage ``name`` since ``start``; they are returned as the attribute of the
+        group the stage writes (``timings``), from which the report's table of every stage is read."""
         self.timings[name] = round(time.perf_counter() - start, 3)
+        return {"timings": json.dumps({name: self.timings[name]})}
 
 
 def open_store(config: RunConfig, store_path: str | Path) -> Store:
@@ -444,8 +447,7 @@ def guaranteed_phase(config: RunConfig, store: Store, bounds: dict, record: RunR
             "width_ratio": np.median(ratio, axis=1)}
     store.write_group("guaranteed", make_dataset(config.schema, "guaranteed", data, pr.t_eval),
                       attrs={"finite_until": g.finite_until, "elapsed": g.elapsed, "n_steps": g.n_steps,
-                             "step": g.step, "message": g.message})
-    record.phase("guaranteed bounds", start)
+                             "step": g.step, "message": g.message, **record.phase("guaranteed bounds", start)})
     log(f"guaranteed bounds: finite until t = {g.finite_until:g} s ({g.message})")
 
 
@@ -502,8 +504,7 @@ def convergence_phase(config: RunConfig, store: Store, executor, edges: list[int
     ds = make_dataset(config.schema, "convergence", data, pr.t_eval).assign_coords(
         n_samples=np.array(edges, dtype=np.int64))
     n_corners = int(store.group_attrs("corners")["n_samples"]) if store.has_group("corners") else 0
-    store.write_group("convergence", ds, attrs={"n_corners": n_corners})
-    record.phase("convergence in N", start)
+    store.write_group("convergence", ds, attrs={"n_corners": n_corners, **record.phase("convergence in N", start)})
     log("convergence: N = " + ", ".join(str(e) for e in edges)
         + (", corners leaving: " + ", ".join(str(int(v)) for v in data["corners_leaving_any"]) if n_corners else ""))
     return oas[-1]
@@ -608,8 +609,7 @@ def refinement_phase(config: RunConfig, store: Store, executor, bounds: dict, ev
             extra[f"{sym}_held_out_upper"] = result.holdout_upper[:, sl]
     store.write_group("falsified", bounds_dataset(config, widened, result.lower, result.upper, result.oa.d, "falsified",
                                                   extra),
-                      attrs={"record": json.dumps(rec)})
-    record.phase("refinement", start)
+                      attrs={"record": json.dumps(rec), **record.phase("refinement", start)})
     log(f"refinement: {len(result.rounds)} round(s), converged: {result.converged}"
         + ("" if result.converged else " — BUDGET EXHAUSTED: known trajectories still leave the bounds")
         + (f"; holdout: {rec['holdout']['any']['k']} of {rec['holdout']['M']} leave, "

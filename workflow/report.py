@@ -161,7 +161,9 @@ def _sts_components() -> dict[str, Components]:
 # Markdown
 
 
-def _markdown(summary: dict[str, Any], paper: bool) -> str:
+def _markdown(summary: dict[str, Any], paper: bool) -> tuple[str, str, str]:
+    """summary.md in three parts: what was asked (verdict, requirements, final bounds, claims), the method's
+    diagnostics (containment of the sampled bounds, timings, falsification), the figures and notes."""
     L = ["# sts-reach report", ""]
     for line in summary.get("verdict") or []:
         L += [line, ""]
@@ -192,11 +194,15 @@ def _markdown(summary: dict[str, Any], paper: bool) -> str:
                      else _fmt(r.get("holds" if k == "verdict" else k)) for k in head]
             L.append("| " + " | ".join(cells) + " |")
         L.append("")
+    asked, L = L, []
     c = summary.get("containment") or {}
     if c:
-        L += ["## Validation: containment and conservatism", ""]
-        L += ["Fraction of (sample, time, component) points inside the over-approximation, and the ratio of "
-              "the bound width to the Monte Carlo hull width (1 = as tight as the samples).", ""]
+        L += ["## Containment of the sampled bounds, before the refinement", ""]
+        L += ["Of the validation trajectories (P_s): the fraction of (sample, time, component) points inside the "
+              "sampled over-approximation (the `bounds` group, Proposition 1 on P_b's sensitivity bounds, before any "
+              "refinement widened it), and the ratio of its width to the hull of those trajectories (1: as tight as "
+              "the samples; more: the bounds also cover what these samples do not reach, e.g. the box's corners).",
+              ""]
         head = ["quantity", "samples", "fraction inside", "trajectories inside", "points outside"]
         L += ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
         blocks = [("", c)] + ([("box corners: ", c["corners"])] if isinstance(c.get("corners"), Mapping) else [])
@@ -247,16 +253,28 @@ def _markdown(summary: dict[str, Any], paper: bool) -> str:
               "A negative J_F means a sensitivity outside the sampled bounds was found (the bounds were widened).", ""]
     else:
         L += ["Falsification information not given: `falsification.png` not written.", ""]
-    L += ["## Figures", ""]
+    diagnostics, L = L, ["## Figures", ""]
     captions = figure_captions(paper)
     for name in summary.get("figures", []):
         L.append(f"- `{name}` — {captions.get(name, '')}")
     notes = summary.get("notes") or []
     if notes:
         L += ["", "## Notes", ""] + [f"- {n}" for n in notes]
-    return "\n".join(L) + "\n"
+    return "\n".join(asked) + "\n", "\n".join(diagnostics) + "\n", "\n".join(L) + "\n"
 
 
+
+
+DIAGNOSTICS = ("## Diagnostics of the method\n\nHow far to trust the answers above, and what the method did to reach "
+               "them; each part names the bounds it describes: the sampled ones (Proposition 1 on P_b's sensitivity "
+               "bounds), or the final ones after the refinement.\n")
+
+
+def _demoted(text: str) -> str:
+    """Each heading one level down: a section of the diagnostics."""
+    import re
+
+    return re.sub(r"^(#{2,3}) ", r"#\1 ", text, flags=re.M)
 
 
 def final_bounds_markdown(rows: list[dict] | None) -> list[str]:
@@ -596,13 +614,12 @@ def write_report(groups: dict[str, xr.Dataset], out_dir: Path, *, claims: list[d
     summary = S.to_jsonable(summary)
     js = out_dir / "summary.json"
     write_file(js, json.dumps(summary, indent=2, allow_nan=False) + "\n")
-    text = _markdown(summary, paper)
-    if trust is not None:
-        text += trust_markdown(trust, convergence, guaranteed)
-    if harder:
-        text += _harder_markdown(harder)
+    text, diagnostics, figures = _markdown(summary, paper)
     if sensitivity is not None:
         text += sensitivity_markdown(summary["sensitivity"], comps)
+    diagnostics = ((trust_markdown(trust, convergence, guaranteed) if trust is not None else "") + "\n" + diagnostics
+                   + (_harder_markdown(harder) if harder else ""))
+    text += "\n" + DIAGNOSTICS + _demoted(diagnostics) + "\n" + figures
     md = out_dir / "summary.md"
     write_file(md, text)
     return paths + [js, md]
@@ -698,7 +715,12 @@ def report_from_store(store_path: str | Path, out_dir: Path, max_figure_samples:
     if record is not None:
         trust["widening"] = S.widening(bounds, groups["falsified"])
     rows = S.claims_rows(description.claims, groups, contained_final, confirmed=trust["confirmed"])
-    timings = json.loads(bounds.attrs.get("timings", "{}")) or None
+    timings = {}  # every stage: the bounds' group holds those up to it, each later group its own
+    for g in ("bounds", "convergence", "falsified", "sensitivity", "requirements", "guaranteed"):
+        ds = lazy.get(g) if g != "requirements" else open_group(path, g)
+        if ds is not None:
+            timings.update(json.loads(ds.attrs.get("timings", "{}")))
+    timings = timings or None
     conv = S.convergence_summary(lazy["convergence"].load()) if "convergence" in lazy else None
     sound = S.guaranteed_summary(lazy["guaranteed"].load()) if "guaranteed" in lazy else None
     from storage.store import Store

@@ -177,9 +177,8 @@ def requirements_phase(config: RunConfig, store: Store, executor, record, log, e
              "run_key": config.run_key,
              "bounds": store.final_group(), "bounds_state": state, "contradicted": json.dumps(contradicted),
              "M": M, "beta": tr["beta"], "searched": json.dumps([reqs[i].name for i in searched]),
-             "seconds": round(time.perf_counter() - start, 3)}
+             **record.phase("requirements", start)}
     store.write_group(GROUP, ds, attrs=attrs)
-    record.phase("requirements", start)
     counts = {v: int(np.sum(ds["verdict"].values == v)) for v in ("holds", "violated", "undecided")}
     log("requirements: " + ", ".join(f"{n} {v}" for v, n in counts.items())
         + (f" ({int(simulations.sum())} search simulations)" if len(searched) else ""))

@@ -40,6 +40,10 @@ def test_a_finished_store_is_answered_from_the_store_without_a_cluster_or_a_draw
     assert again.returncode == first.returncode and _verdicts(again) == _verdicts(first)
     record = json.loads(again.stdout)
     assert record["computed_chunks"] == {"samples": 0, "validation": 0}
+    # the report's timings: every stage, each derived group's own read from it
+    timings = json.loads((report / "summary.json").read_text())["timings"]
+    assert {"reference", "integrations", "over-approximation", "convergence in N", "sensitivity analysis",
+            "requirements"} <= set(timings)
     assert record["vertices"] == json.loads(first.stdout[first.stdout.index("{"):])["vertices"]
 
 

@@ -184,7 +184,7 @@ def test_the_final_bounds_table_reads_the_refined_bounds_in_display_units(report
     fy = next(r for r in rows if r["component"] == "F_y")
     assert fy["lower_t_f"] == pytest.approx(f["u_lower"].values[-1, 3]) and fy["unit"] == "N"
     md = (out / "summary.md").read_text()
-    assert md.index("## The final bounds") < md.index("## Claims") < md.index("## Validation")
+    assert md.index("## The final bounds") < md.index("## Claims") < md.index("## Diagnostics of the method") < md.index("### Containment of the sampled bounds")
     assert f"| x | theta2 | {theta2['nominal_t_f']:.4g} deg | {theta2['lower_t_f']:.4g} deg |" in md
 
 

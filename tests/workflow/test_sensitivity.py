@@ -118,7 +118,8 @@ max_calls = 2
 
 def _group_bytes(store, group):
     ds = xr.open_zarr(store, group=group, consolidated=False).load()
-    return {name: ds[name].values.tobytes() for name in ds.variables}, dict(ds.attrs)
+    # its attributes but the seconds its stage took (a measurement, not a result)
+    return {name: ds[name].values.tobytes() for name in ds.variables}, {k: v for k, v in ds.attrs.items() if k != "timings"}
 
 
 def test_a_run_killed_before_the_sensitivity_group_computes_only_that_group_again(tmp_path):
