@@ -155,7 +155,10 @@ def _start_workers_early(args, drawing: bool) -> None:
 def cmd_run(args) -> int:
     overrides = {"sampling.samples": args.samples, "sampling.validation_samples": args.validation_samples,
                  "problem.model": _model_path(args)}
-    if not args.verify and _answered_from_store(args, overrides):
+    from .finished import may_be_finished
+
+    if not args.verify and may_be_finished(args.store, None if args.no_report else args.out) \
+            and _answered_from_store(args, overrides):
         return verdict_status(args.store)
     _start_workers_early(args, drawing=not args.no_report)  # the report's figures are drawn on the workers
     from .config import ConfigError, RunConfig

@@ -13,16 +13,20 @@ from __future__ import annotations
 import json
 import os
 from pathlib import Path
+from typing import TYPE_CHECKING
 
-from storage.lock import RunLock
-from storage.schema import SCHEMA_VERSION
-from storage.store import Store, leftovers, store_attrs
+if TYPE_CHECKING:
+    from .config import RunConfig
 
-from .config import RunConfig
-from .files import write_file
-from .pipeline import DERIVED_GROUPS, derived_groups_wanted, sample_groups
+# Imported by the command line before anything else (:func:`may_be_finished`), so the store's and the pipeline's
+# modules (xarray, zarr, dask, SciPy) are imported where they are used: a new run starts its workers first.
 
 STAMP = ".sts-reach-report.json"  # in the report's folder: the store, the configuration and the files it was drawn for
+
+
+def may_be_finished(store_path: str | Path, out: str | Path | None) -> bool:
+    """Whether a rerun could be answered from the store at all (two files exist): else nothing is imported to ask."""
+    return (Path(store_path) / "zarr.json").is_file() and (out is None or (Path(out) / STAMP).is_file())
 
 
 def group_stamp(store_path: str | Path) -> dict[str, int]:
@@ -39,6 +43,12 @@ def store_finished(config: RunConfig, store_path: str | Path) -> bool:
     undamaged and complete (by their completion records and file sizes, as a run checks), and every derived group
     the configuration asks is there, the requirements answered for this very configuration (``run_key``). Read
     only; the problem description is not built."""
+    from storage.lock import RunLock
+    from storage.schema import SCHEMA_VERSION
+    from storage.store import Store, leftovers, store_attrs
+
+    from .pipeline import DERIVED_GROUPS, derived_groups_wanted, sample_groups
+
     path = Path(store_path)
     if not (path / "zarr.json").is_file():
         return False
@@ -76,6 +86,8 @@ def report_current(config: RunConfig, store_path: str | Path, out: str | Path) -
 
 def stamp_report(config: RunConfig, store_path: str | Path, out: str | Path, files: list[Path]) -> None:
     """Record in ``out`` what its report was drawn from (:func:`report_current`), replacing any stamp at once."""
+    from .files import write_file
+
     out = Path(out)
     stamp = {"store": str(Path(store_path).resolve()), "run_key": config.run_key, "groups": group_stamp(store_path),
              "files": {str(Path(f).relative_to(out)): Path(f).stat().st_size for f in files}}
