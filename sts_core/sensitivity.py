@@ -172,6 +172,7 @@ def _step_samples(lo, hi, rhs, schedule, sched_data, row_width, Y0, P, t_eval, a
     Y_new = np.empty((1, width))
     flat = np.empty((n_s + 1, row_width))
     times = np.empty(n_s + 1)
+    err = np.empty(1)
     t = np.full(m, t_eval[0])
     h = np.full(m, h0)
     have_k1 = np.zeros(m, dtype=np.bool_)
@@ -217,7 +218,6 @@ def _step_samples(lo, hi, rhs, schedule, sched_data, row_width, Y0, P, t_eval, a
         rhs(1, Y_new.ctypes, p.ctypes, flat[n_s].ctypes, K[n_s].ctypes)
         counts[i, 2] += n_s
         have_k1[r] = True
-        err = np.empty(1)
         _error_norm_rows(0, 1, y, Y_new, K, e5, e3, use_e3, h_step, rtol, atol, n_c, err)
         ok = np.isfinite(err[0])
         for c in range(width):
@@ -289,9 +289,14 @@ SAMPLE_BLOCK = 16  # samples stepped together (each with its own steps) per thre
 @njit(cache=True)
 def _each_serial(rhs, schedule, sched_data, row_width, Y0, P, t_eval, a, b, stage_times, e5, e3, use_e3, n_s,
                  exponent, rtol, atol, n_c, h, h_min, max_steps, out, status, counts):
-    """Every sample of the batch with its own steps, on one thread (a worker's task)."""
-    _step_samples(0, Y0.shape[0], rhs, schedule, sched_data, row_width, Y0, P, t_eval, a, b, stage_times, e5, e3,
-                  use_e3, n_s, exponent, rtol, atol, n_c, h, h_min, max_steps, out, status, counts)
+    """Every sample of the batch with its own steps, on one thread (a worker's task), SAMPLE_BLOCK at a time:
+    choosing the earliest sample costs a pass over the block at every step (over a chunk of 512, it took most
+    of a simulation's time); the results are the same in any blocks, since no sample depends on another."""
+    n = Y0.shape[0]
+    for j in range((n + SAMPLE_BLOCK - 1) // SAMPLE_BLOCK):
+        _step_samples(j * SAMPLE_BLOCK, min(n, (j + 1) * SAMPLE_BLOCK), rhs, schedule, sched_data, row_width, Y0, P,
+                      t_eval, a, b, stage_times, e5, e3, use_e3, n_s, exponent, rtol, atol, n_c, h, h_min,
+                      max_steps, out, status, counts)
 
 
 @njit(parallel=True, cache=True)

@@ -163,11 +163,7 @@ def closed_loop_sensitivity_rhs(Y, P, x_hat, u_hat, K, out):
 # stage's schedule row is [x̂ (6), û (4), K_LQR (4×6, row-major)], as STSClosedLoop.schedule stacks it.
 @njit(cache=True)
 def _unpack_schedule(S):
-    K = np.empty((4, 6))
-    for r in range(4):
-        for c in range(6):
-            K[r, c] = S[10 + 6 * r + c]
-    return S[0:6], S[6:10], K
+    return S[0:6], S[6:10], S[10:34].reshape((4, 6))  # views: a stage's call allocates nothing (one sample a call)
 
 
 def stage_rhs(n, y, p, sched, out):
