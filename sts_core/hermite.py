@@ -51,9 +51,24 @@ class HermiteTable:
 
 
 @njit(cache=True, inline="always")
-def _interval(nodes, t):
-    """k with nodes[k] <= t < nodes[k + 1], clamped to the first and last interval (extrapolating)."""
-    lo, hi = 0, nodes.shape[0] - 2
+def interval_index(nodes, t, guess=0):
+    """k with nodes[k] <= t < nodes[k + 1], clamped to the first and last interval (extrapolating): galloping from
+    the interval ``guess`` (the previous time's: a step's stage times and a block's samples lie close), then
+    bisection; the same k from any guess."""
+    last = nodes.shape[0] - 2
+    if nodes[guess] <= t:
+        lo, step = guess, 1
+        while lo + step <= last and nodes[lo + step] <= t:
+            lo += step
+            step *= 2
+        hi = min(lo + step - 1, last)
+    else:
+        hi, step = guess - 1, 1
+        lo = max(hi, 0)
+        while lo > 0 and nodes[lo] > t:
+            hi = lo - 1
+            lo = max(0, lo - step)
+            step *= 2
     while lo < hi:
         mid = (lo + hi + 1) // 2
         if nodes[mid] <= t:
@@ -67,8 +82,9 @@ def _interval(nodes, t):
 def hermite_rows(ts, nodes, coef, out):
     """out[k] = the table's row at ts[k]: the interval's cubic in s = (t − t_i)/h, by Horner."""
     w = coef.shape[2]
+    i = 0
     for k in range(ts.shape[0]):
-        i = _interval(nodes, ts[k])
+        i = interval_index(nodes, ts[k], i)
         s = (ts[k] - nodes[i]) / (nodes[i + 1] - nodes[i])
         for j in range(w):
             out[k, j] = coef[i, 0, j] + s * (coef[i, 1, j] + s * (coef[i, 2, j] + s * coef[i, 3, j]))

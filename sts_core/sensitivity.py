@@ -21,8 +21,9 @@ A system that gives its batch right-hand sides as C callbacks (``compiled_stages
 :data:`STAGE_RHS`) has every stage of a step, the new state and the error norms computed in one
 compiled call; with its schedule as a C callback too (``compiled_schedule``, :data:`SCHEDULE`) each
 sample's whole integration runs compiled (threaded over the samples of a large batch), and nothing of
-it is left in Python. The operations and their order are those of the stage-by-stage step, so the
-results are the same bits.
+it is left in Python: SAMPLE_BLOCK samples in flight side by side, each attempting its own step on every
+pass, so that each stage's right-hand side is one call over them all. The operations on each sample and
+their order are those of the stage-by-stage step, so the results are the same bits.
 """
 
 from __future__ import annotations
@@ -112,13 +113,10 @@ PARALLEL_MIN_BATCH = 64
 
 
 # A system may give its batch right-hand sides as C callbacks, ``system.compiled_stages = (rhs,
-# sensitivity_rhs)``: numba ``cfunc`` of STAGE_RHS (number of samples; their states (n, width) and
-# parameters (n, n_p); the stage's schedule as one row of floats, the system's own layout; the output
-# (n, width); all C-contiguous). Then all the stages of a step, the new state and the error norms are
-# one compiled call: the operations of the Python step below, in the same order (the same bits). The
-# schedule rows come from ``system.stage_schedule(times)`` when it has one (compiled too), else from
-# ``system.schedule`` stacked. (The step loop integrates one sample at a time; it keeps the batch form
-# of its arrays, the active set, for the samples' order of a stage-by-stage system.)
+# sensitivity_rhs)``: numba ``cfunc`` of STAGE_RHS (number of samples n; their states (n, width) and
+# parameters (n, n_p); each sample's schedule row at its own stage time (n, row_width), the system's own
+# layout; the output (n, width); all C-contiguous). The schedule rows come from a compiled schedule
+# (below), from ``system.stage_schedule(times)``, or from ``system.schedule`` stacked.
 STAGE_RHS = types.void(types.int64, types.CPointer(types.float64), types.CPointer(types.float64),
                        types.CPointer(types.float64), types.CPointer(types.float64))
 
@@ -154,103 +152,176 @@ def _attempt_serial(rhs, Y, K, P, table, a, b, n_s, h, e5, e3, use_e3, rtol, ato
 SCHEDULE = types.void(types.int64, types.CPointer(types.float64), types.CPointer(types.float64),
                       types.CPointer(types.float64))
 
+SAMPLE_BLOCK = 16  # samples a thread steps side by side, each with its own steps
+
 
 @njit(cache=True)
 def _step_samples(lo, hi, rhs, schedule, sched_data, row_width, Y0, P, t_eval, a, b, stage_times, e5, e3, use_e3,
                   n_s, exponent, rtol, atol, n_c, h0, h_min, max_steps, out, status, counts):
     """Samples lo..hi−1, each with its own step size: the step loop of the Python path (:func:`_integrate_python`)
-    for one sample, the same operations in the same order (the same bits), run for the samples of the block in
-    turn, always the one whose time is earliest, so that they move through the schedule's table together (its
-    rows stay in the cache, as they did when a chunk stepped in lockstep). ``Y0`` (n, width) the initial states,
-    ``out`` (n, T, width) with its first time filled, ``status`` (n,) all SUCCESS; ``counts`` (n, 3) each
-    sample's steps, rejected steps and right-hand sides."""
-    m, width = hi - lo, Y0.shape[1]
-    Y = Y0[lo:hi].copy()
-    K0 = np.empty((m, width))  # each sample's f at its current point (first same as last: FSAL)
-    K = np.empty((n_s + 1, 1, width))
-    Yi = np.empty((1, width))
-    Y_new = np.empty((1, width))
-    flat = np.empty((n_s + 1, row_width))
-    times = np.empty(n_s + 1)
-    err = np.empty(1)
-    t = np.full(m, t_eval[0])
-    h = np.full(m, h0)
-    have_k1 = np.zeros(m, dtype=np.bool_)
-    i_next = np.ones(m, dtype=np.int64)
-    done = np.zeros(m, dtype=np.bool_)
-    T = t_eval.shape[0]
-    left = m
-    for r in range(m):
-        if T < 2:
-            done[r] = True
-            left -= 1
-    while left > 0:
-        r = -1
-        for q in range(m):  # the sample whose time is earliest (ties: the first)
-            if not done[q] and (r < 0 or t[q] < t[r]):
-                r = q
-        i = lo + r
-        if counts[i, 0] + counts[i, 1] >= max_steps:
-            status[i] = 3  # Status.MAX_STEPS
-            done[r] = True
-            left -= 1
+    for each sample, the same operations in the same order. SAMPLE_BLOCK samples are in flight side by side: each
+    pass, every one attempts a step of its own (its own h, its schedule at its own stage times) and each stage's
+    right-hand side is one call for all of them, so that the samples' independent chains overlap in the processor
+    (a right-hand side called on one sample took 1.8× as long); a sample that finishes gives its place to the next.
+    ``Y0`` (n, width) the initial states, ``out`` (n, T, width) with its first time filled, ``status`` (n,) all
+    SUCCESS; ``counts`` (n, 3) each sample's steps, rejected steps and right-hand sides."""
+    width, n_p, T, B = Y0.shape[1], P.shape[1], t_eval.shape[0], SAMPLE_BLOCK
+    sample = np.empty(B, dtype=np.int64)  # the sample in each place
+    Y = np.empty((B, width))
+    Pa = np.empty((B, n_p))
+    K0 = np.empty((B, width))  # each place's f at its current point (first same as last: FSAL)
+    t = np.empty(B)
+    h = np.empty(B)
+    h_step = np.empty(B)
+    landing = np.zeros(B, dtype=np.bool_)
+    fresh = np.zeros(B, dtype=np.bool_)
+    i_next = np.empty(B, dtype=np.int64)
+    retire = np.zeros(B, dtype=np.bool_)
+    err = np.empty(B)
+    K = np.empty((n_s + 1, B, width))  # stage j of the places in flight: K[j, :m], contiguous
+    Yi = np.empty((B, width))
+    Y_new = np.empty((B, width))
+    # the schedule's rows at the distinct stage times after the first (DOP853's last two are both t + h): row[k] is
+    # stage k's block of rows; stage 0's row, f at the current point, is needed only for a sample's first step
+    row = np.zeros(n_s + 1, dtype=np.int64)
+    c_rows = np.empty(n_s + 1)
+    n_rows = 0
+    for k in range(1, n_s + 1):
+        row[k] = n_rows
+        for j in range(n_rows):
+            if c_rows[j] == stage_times[k]:
+                row[k] = j
+        if row[k] == n_rows:
+            c_rows[n_rows] = stage_times[k]
+            n_rows += 1
+    flat = np.empty((n_rows, B, row_width))
+    times = np.empty(n_rows * B)
+    first_row = np.empty((1, row_width))
+    m, nxt = 0, lo
+    while True:
+        while m < B and nxt < hi:  # the next samples take the free places
+            sample[m] = nxt
+            for c in range(width):
+                Y[m, c] = Y0[nxt, c]
+            for c in range(n_p):
+                Pa[m, c] = P[nxt, c]
+            t[m], h[m], i_next[m], fresh[m] = t_eval[0], h0, 1, True
+            m += 1
+            nxt += 1
+        if m == 0:
+            break
+        for q in range(m):
+            retire[q] = False
+            i = sample[q]
+            if counts[i, 0] + counts[i, 1] >= max_steps:
+                status[i] = 3  # Status.MAX_STEPS
+                retire[q] = True
+        m = _compact(m, retire, sample, Y, Pa, K0, t, h, i_next, fresh)
+        if m == 0:
             continue
-        t_next = t_eval[i_next[r]]
-        # a step within a sliver of the output time lands on it; the sliver is at most 1e-3 of the step, or a
-        # step rejected just short of a switch at the output time would be stretched back to the rejected size
-        landing = t[r] + h[r] >= t_next - min(1e-12 * max(1.0, abs(t_next)), 1e-3 * h[r])
-        h_step = t_next - t[r] if landing else h[r]
-        for k in range(n_s + 1):
-            times[k] = t[r] + stage_times[k] * h_step
-        schedule(n_s + 1, times.ctypes, sched_data.ctypes, flat.ctypes)
-        y = Y[r:r + 1]
-        p = P[i:i + 1]
-        if have_k1[r]:
-            for c in range(width):
-                K[0, 0, c] = K0[r, c]
-        else:
-            rhs(1, y.ctypes, p.ctypes, flat[0].ctypes, K[0].ctypes)
-            counts[i, 2] += 1
-        for s in range(1, n_s):
-            _stage_state_rows(0, 1, y, K, a[s], s, h_step, Yi)
-            rhs(1, Yi.ctypes, p.ctypes, flat[s].ctypes, K[s].ctypes)
-        _stage_state_rows(0, 1, y, K, b, n_s, h_step, Y_new)
-        rhs(1, Y_new.ctypes, p.ctypes, flat[n_s].ctypes, K[n_s].ctypes)
-        counts[i, 2] += n_s
-        have_k1[r] = True
-        _error_norm_rows(0, 1, y, Y_new, K, e5, e3, use_e3, h_step, rtol, atol, n_c, err)
-        ok = np.isfinite(err[0])
-        for c in range(width):
-            if not np.isfinite(K[n_s, 0, c]):
-                ok = False
-        if not ok:
-            status[i] = 1  # Status.NONFINITE
-            done[r] = True
-            left -= 1
-        elif err[0] <= 1.0:
-            t[r] += h_step
-            for c in range(width):
-                Y[r, c] = Y_new[0, c]
-                K0[r, c] = K[n_s, 0, c]
-            counts[i, 0] += 1
-            factor = min(10.0, 0.9 * err[0] ** exponent) if err[0] > 0 else 10.0
-            if landing:
-                for c in range(width):
-                    out[i, i_next[r], c] = Y[r, c]
-                i_next[r] += 1
-                h[r] = max(h[r], h_step * factor)  # a step shortened to land does not shrink the next
-                if i_next[r] >= T:
-                    done[r] = True
-                    left -= 1
+        for q in range(m):
+            t_next = t_eval[i_next[q]]
+            # a step within a sliver of the output time lands on it; the sliver is at most 1e-3 of the step, or a
+            # step rejected just short of a switch at the output time would be stretched back to the rejected size
+            landing[q] = t[q] + h[q] >= t_next - min(1e-12 * max(1.0, abs(t_next)), 1e-3 * h[q])
+            h_step[q] = t_next - t[q] if landing[q] else h[q]
+            for j in range(n_rows):
+                times[j * B + q] = t[q] + c_rows[j] * h_step[q]
+        for q in range(m, B):  # free places (the last samples of the range): rows computed and left unread
+            for j in range(n_rows):
+                times[j * B + q] = times[j * B]
+        schedule(n_rows * B, times.ctypes, sched_data.ctypes, flat.ctypes)
+        for q in range(m):
+            i = sample[q]
+            if fresh[q]:
+                schedule(1, t[q:q + 1].ctypes, sched_data.ctypes, first_row.ctypes)
+                rhs(1, Y[q:q + 1].ctypes, Pa[q:q + 1].ctypes, first_row.ctypes, K[0, q:q + 1].ctypes)
+                for c in range(width):  # kept: a rejected first step starts again from it
+                    K0[q, c] = K[0, q, c]
+                counts[i, 2] += 1
+                fresh[q] = False
             else:
-                h[r] = h_step * factor
-        else:
-            counts[i, 1] += 1
-            h[r] = h_step * max(0.2, 0.9 * err[0] ** exponent)
-            if h[r] < h_min:  # the sample cannot meet the tolerance
-                status[i] = 2  # Status.STEP_SIZE_COLLAPSE
-                done[r] = True
-                left -= 1
+                for c in range(width):
+                    K[0, q, c] = K0[q, c]
+            counts[i, 2] += n_s
+        Ym, Pm = Y[:m], Pa[:m]
+        for s in range(1, n_s):
+            _stage_state_steps(m, Ym, K, a[s], s, h_step, Yi)
+            rhs(m, Yi.ctypes, Pm.ctypes, flat[row[s]].ctypes, K[s].ctypes)
+        _stage_state_steps(m, Ym, K, b, n_s, h_step, Y_new)
+        rhs(m, Y_new.ctypes, Pm.ctypes, flat[row[n_s]].ctypes, K[n_s].ctypes)
+        for q in range(m):
+            _error_norm_rows(q, q + 1, Ym, Y_new, K, e5, e3, use_e3, h_step[q], rtol, atol, n_c, err)
+        for q in range(m):
+            i = sample[q]
+            ok = np.isfinite(err[q])
+            for c in range(width):
+                if not np.isfinite(K[n_s, q, c]):
+                    ok = False
+            if not ok:
+                status[i] = 1  # Status.NONFINITE
+                retire[q] = True
+            elif err[q] <= 1.0:
+                t[q] += h_step[q]
+                for c in range(width):
+                    Y[q, c] = Y_new[q, c]
+                    K0[q, c] = K[n_s, q, c]
+                counts[i, 0] += 1
+                factor = min(10.0, 0.9 * err[q] ** exponent) if err[q] > 0 else 10.0
+                if landing[q]:
+                    for c in range(width):
+                        out[i, i_next[q], c] = Y[q, c]
+                    i_next[q] += 1
+                    h[q] = max(h[q], h_step[q] * factor)  # a step shortened to land does not shrink the next
+                    if i_next[q] >= T:
+                        retire[q] = True
+                else:
+                    h[q] = h_step[q] * factor
+            else:
+                counts[i, 1] += 1
+                h[q] = h_step[q] * max(0.2, 0.9 * err[q] ** exponent)
+                if h[q] < h_min:  # the sample cannot meet the tolerance
+                    status[i] = 2  # Status.STEP_SIZE_COLLAPSE
+                    retire[q] = True
+        m = _compact(m, retire, sample, Y, Pa, K0, t, h, i_next, fresh)
+
+
+@njit(cache=True, inline="always")
+def _stage_state_steps(m, Y, K, coeffs, n_stages, h, out):
+    """out[q] = Y[q] + h[q] Σ_j coeffs[j] K[j, q] for the m places, each with its own step size: the operations of
+    :func:`_stage_state_rows` on each row (each entry summed in the order of j, the zero weights skipped, Y last)."""
+    width = Y.shape[1]
+    for q in range(m):
+        for c in range(width):
+            out[q, c] = 0.0
+    for j in range(n_stages):
+        if coeffs[j] != 0.0:
+            for q in range(m):
+                w = h[q] * coeffs[j]
+                for c in range(width):
+                    out[q, c] += w * K[j, q, c]
+    for q in range(m):
+        for c in range(width):
+            out[q, c] += Y[q, c]
+
+
+@njit(cache=True, inline="always")
+def _compact(m, retire, sample, Y, Pa, K0, t, h, i_next, fresh):
+    """The places still in flight moved to the front, in their order; returns their number."""
+    k = 0
+    for q in range(m):
+        if not retire[q]:
+            if k != q:
+                sample[k], t[k], h[k], i_next[k], fresh[k] = sample[q], t[q], h[q], i_next[q], fresh[q]
+                for c in range(Y.shape[1]):
+                    Y[k, c] = Y[q, c]
+                    K0[k, c] = K0[q, c]
+                for c in range(Pa.shape[1]):
+                    Pa[k, c] = Pa[q, c]
+            k += 1
+    for q in range(m):
+        retire[q] = False
+    return k
 
 
 def _still(n, Y, P, table, out):
@@ -283,31 +354,27 @@ def compile_step_loop() -> None:
     integrate(_StandIn(), np.zeros((1, 1)), np.array([0.0, 1e-3]), sensitivities=False)
 
 
-SAMPLE_BLOCK = 16  # samples stepped together (each with its own steps) per thread of a parallel integration
+
+PARALLEL_GROUP = 4 * SAMPLE_BLOCK  # samples per task of a threaded integration
 
 
 @njit(cache=True)
 def _each_serial(rhs, schedule, sched_data, row_width, Y0, P, t_eval, a, b, stage_times, e5, e3, use_e3, n_s,
                  exponent, rtol, atol, n_c, h, h_min, max_steps, out, status, counts):
-    """Every sample of the batch with its own steps, on one thread (a worker's task), SAMPLE_BLOCK at a time:
-    choosing the earliest sample costs a pass over the block at every step (over a chunk of 512, it took most
-    of a simulation's time); the results are the same in any blocks, since no sample depends on another."""
-    n = Y0.shape[0]
-    for j in range((n + SAMPLE_BLOCK - 1) // SAMPLE_BLOCK):
-        _step_samples(j * SAMPLE_BLOCK, min(n, (j + 1) * SAMPLE_BLOCK), rhs, schedule, sched_data, row_width, Y0, P,
-                      t_eval, a, b, stage_times, e5, e3, use_e3, n_s, exponent, rtol, atol, n_c, h, h_min,
-                      max_steps, out, status, counts)
+    """Every sample of the batch with its own steps, on one thread (a worker's task)."""
+    _step_samples(0, Y0.shape[0], rhs, schedule, sched_data, row_width, Y0, P, t_eval, a, b, stage_times, e5, e3,
+                  use_e3, n_s, exponent, rtol, atol, n_c, h, h_min, max_steps, out, status, counts)
 
 
 @njit(parallel=True, cache=True)
 def _each_parallel(rhs, schedule, sched_data, row_width, Y0, P, t_eval, a, b, stage_times, e5, e3, use_e3, n_s,
                    exponent, rtol, atol, n_c, h, h_min, max_steps, out, status, counts):
-    """Every sample of the batch with its own steps, blocks of SAMPLE_BLOCK spread over numba's threads (an
+    """Every sample of the batch with its own steps, groups of PARALLEL_GROUP spread over numba's threads (an
     in-process batch): the same results as one thread, since no sample depends on another."""
     n = Y0.shape[0]
-    for j in prange((n + SAMPLE_BLOCK - 1) // SAMPLE_BLOCK):
-        _step_samples(j * SAMPLE_BLOCK, min(n, (j + 1) * SAMPLE_BLOCK), rhs, schedule, sched_data, row_width, Y0, P,
-                      t_eval, a, b, stage_times, e5, e3, use_e3, n_s, exponent, rtol, atol, n_c, h, h_min,
+    for j in prange((n + PARALLEL_GROUP - 1) // PARALLEL_GROUP):
+        _step_samples(j * PARALLEL_GROUP, min(n, (j + 1) * PARALLEL_GROUP), rhs, schedule, sched_data, row_width, Y0,
+                      P, t_eval, a, b, stage_times, e5, e3, use_e3, n_s, exponent, rtol, atol, n_c, h, h_min,
                       max_steps, out, status, counts)
 
 

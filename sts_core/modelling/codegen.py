@@ -133,7 +133,7 @@ def program_source(program: Program, name: str, unpack: list[str], indent: str =
 def kernel_source(eq: Equations) -> str:
     """A module of numba kernels for the model: ``stage_rhs`` and ``stage_sensitivity_rhs`` of the
     STAGE_RHS signature (the batch right-hand sides of the closed loop φ and of [φ; vec(Ṡ)], Ṡ = dφ/dx S
-    + dφ/dp, S row-major), on schedule rows [t, s..., d...]."""
+    + dφ/dp, S row-major), each sample at its own schedule row [t, s..., d...]."""
     n_x, n_p = len(eq.x), len(eq.p)
     width = n_x + n_x * n_p
     unpack = ["    t = row[0]"] + [f"    x{k} = Y[i, {k}]" for k in range(n_x)] \
@@ -163,16 +163,17 @@ jacobians = njit(cache=True, inline="always")(_jacobians)
 
 
 @njit(cache=True)
-def rhs_block(n, Y, P, row, out):
+def rhs_block(n, Y, P, rows, out):
     for i in range(n):
-        f = phi(Y, P, i, row)
+        f = phi(Y, P, i, rows[i])
         for r in range(N_X):
             out[i, r] = f[r]
 
 
 @njit(cache=True)
-def sensitivity_block(n, Y, P, row, out):
+def sensitivity_block(n, Y, P, rows, out):
     for i in range(n):
+        row = rows[i]
         f = phi(Y, P, i, row)
         v = jacobians(Y, P, i, row)
         for r in range(N_X):
@@ -186,9 +187,9 @@ def sensitivity_block(n, Y, P, row, out):
 
 
 def stage_rhs(n, y, p, sched, out):
-    rhs_block(n, carray(y, (n, N_X)), carray(p, (n, N_P)), carray(sched, (ROW,)), carray(out, (n, N_X)))
+    rhs_block(n, carray(y, (n, N_X)), carray(p, (n, N_P)), carray(sched, (n, ROW)), carray(out, (n, N_X)))
 
 
 def stage_sensitivity_rhs(n, y, p, sched, out):
-    sensitivity_block(n, carray(y, (n, WIDTH)), carray(p, (n, N_P)), carray(sched, (ROW,)), carray(out, (n, WIDTH)))
+    sensitivity_block(n, carray(y, (n, WIDTH)), carray(p, (n, N_P)), carray(sched, (n, ROW)), carray(out, (n, WIDTH)))
 '''

@@ -11,7 +11,7 @@ from functools import lru_cache
 import numpy as np
 from numba import carray, cfunc, njit
 
-from ..hermite import coefficients
+from ..hermite import coefficients, interval_index
 from ..sensitivity import SCHEDULE
 from .declarations import Signal
 
@@ -45,30 +45,19 @@ def row_width(signals: tuple[Signal, ...], n_constants: int = 0) -> int:
 
 
 @njit(cache=True)
-def _interval(t, v):
-    """i with t[i] <= v < t[i+1] (clamped to the first and last interval), by bisection."""
-    lo, hi = 0, t.shape[0] - 2
-    while lo < hi:
-        mid = (lo + hi + 1) // 2
-        if t[mid] <= v:
-            lo = mid
-        else:
-            hi = mid - 1
-    return lo
-
-
-@njit(cache=True)
 def rows(ts, data, out):
     """out[k] = [ts[k], the signals at ts[k]] (each interval's polynomial by Horner; extrapolated beyond)."""
     count = int(data[1])
+    guess = np.zeros(max(count, 1), dtype=np.int64)  # each signal's interval at the previous time
     for k in range(ts.shape[0]):
         out[k, 0] = ts[k]
         o, col = 2, 1
-        for _ in range(count):
+        for g in range(count):
             n, w = int(data[o]), int(data[o + 1])
             t = data[o + 2:o + 2 + n]
             c = data[o + 2 + n:o + 2 + n + 4 * (n - 1) * w]
-            i = _interval(t, ts[k])
+            i = interval_index(t, ts[k], guess[g])
+            guess[g] = i
             a = (ts[k] - t[i]) / (t[i + 1] - t[i])
             b = 4 * w * i
             for j in range(w):

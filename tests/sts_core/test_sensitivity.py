@@ -210,8 +210,10 @@ class _CompiledStepOnly:
         return getattr(self.loop, name)
 
 
-@pytest.mark.parametrize("n", [3, 70])  # the serial and the threaded compiled step
-def test_the_compiled_integration_and_step_are_the_python_step_bit_for_bit(problem, n):
+# the serial and the threaded compiled step; a first step too long for the tolerance, rejected (the first point's
+# f, computed before it, must be kept for the next try: it was not, once)
+@pytest.mark.parametrize("n, first_step", [(3, 1e-4), (70, 1e-4), (3, 0.5)])
+def test_the_compiled_integration_and_step_are_the_python_step_bit_for_bit(problem, n, first_step):
     """The whole loop compiled (stages and schedule as C callbacks), the compiled step in the Python loop,
     and the stage-by-stage Python step: the same bits, step counts and statuses, a failing sample included."""
     cl = problem.closed_loop
@@ -224,14 +226,16 @@ def test_the_compiled_integration_and_step_are_the_python_step_bit_for_bit(probl
     def one_thread(system, sens):  # the compiled loop runs on one thread (on more, a large batch keeps the Python loop)
         numba.set_num_threads(1)
         try:
-            return integrate(system, P, t, sensitivities=sens)
+            return integrate(system, P, t, sensitivities=sens, first_step=first_step)
         finally:
             numba.set_num_threads(threads)
 
     for sens in (False, True):
-        slow = integrate(_PythonStages(cl), P, t, sensitivities=sens)
-        for fast in (one_thread(cl, sens), integrate(cl, P, t, sensitivities=sens),
-                     integrate(_CompiledStepOnly(cl), P, t, sensitivities=sens)):
+        slow = integrate(_PythonStages(cl), P, t, sensitivities=sens, first_step=first_step)
+        if first_step > 1e-3:
+            assert slow.n_rejected >= len(P) - 1  # each sample's first step was rejected
+        for fast in (one_thread(cl, sens), integrate(cl, P, t, sensitivities=sens, first_step=first_step),
+                     integrate(_CompiledStepOnly(cl), P, t, sensitivities=sens, first_step=first_step)):
             np.testing.assert_array_equal(fast.x, slow.x)
             np.testing.assert_array_equal(fast.status, slow.status)
             assert fast.status[1] != Status.SUCCESS

@@ -76,45 +76,57 @@ def _accelerations(Y, P, i, x_hat, u_hat, K, tr):
     return u, mab, Minv, acc
 
 
+@njit(cache=True, inline="always")
+def _rhs_one(X, P, i, x_hat, u_hat, K, out):
+    """out[i] = f_cl(t, X[i], P[i]); x_hat, u_hat, K at the stage time."""
+    acc = _accelerations(X, P, i, x_hat, u_hat, K, trig(X, i))[3]
+    out[i, 0], out[i, 1], out[i, 2] = X[i, 3], X[i, 4], X[i, 5]
+    out[i, 3], out[i, 4], out[i, 5] = acc[0], acc[1], acc[2]
+
+
 @njit(cache=True)
 def _rhs_block(lo, hi, X, P, x_hat, u_hat, K, out):
     """out[i] = f_cl(t, X[i], P[i]) for lo <= i < hi; x_hat, u_hat, K at the stage time."""
     for i in range(lo, hi):
-        acc = _accelerations(X, P, i, x_hat, u_hat, K, trig(X, i))[3]
-        out[i, 0], out[i, 1], out[i, 2] = X[i, 3], X[i, 4], X[i, 5]
-        out[i, 3], out[i, 4], out[i, 5] = acc[0], acc[1], acc[2]
+        _rhs_one(X, P, i, x_hat, u_hat, K, out)
+
+
+@njit(cache=True, inline="always")
+def _sensitivity_one(Y, P, i, x_hat, u_hat, K, jx, out):
+    """out[i] = [f_cl; vec(Ṡ)] for Y[i] = [x; vec(S)] (S row-major 6×12) (`eq:sensitivity system`); jx (3, 6)
+    scratch; the products of Ṡ summed in fused multiply-adds (:func:`sts_core.fma.fma`)."""
+    tr = trig(Y, i)
+    u, mab, minv, acc = _accelerations(Y, P, i, x_hat, u_hat, K, tr)
+    jac = _residual_jacobians(tr, (Y[i, 3], Y[i, 4], Y[i, 5]),
+                              (P[i, 0], P[i, 1], P[i, 2], P[i, 3], P[i, 4], P[i, 5], P[i, 6], P[i, 7], P[i, 8],
+                               P[i, 9], P[i, 10], P[i, 11]), u, acc)
+    for c in range(6):  # G = ∂r/∂x − A_τ K_LQR, then the bottom rows of ∂f_cl/∂x = M⁻¹ G
+        g0 = jac[c] - (mab[_A] * K[0, c] + mab[_A + 1] * K[1, c] + mab[_A + 2] * K[2, c] + mab[_A + 3] * K[3, c])
+        g1 = jac[6 + c] - (mab[_A + 4] * K[0, c] + mab[_A + 5] * K[1, c] + mab[_A + 6] * K[2, c]
+                           + mab[_A + 7] * K[3, c])
+        g2 = jac[12 + c] - (mab[_A + 8] * K[0, c] + mab[_A + 9] * K[1, c] + mab[_A + 10] * K[2, c]
+                            + mab[_A + 11] * K[3, c])
+        for r in range(3):
+            jx[r, c] = fma(minv[3 * r + 2], g2, fma(minv[3 * r + 1], g1, minv[3 * r] * g0))
+    for r in range(3):
+        out[i, r] = Y[i, 3 + r]
+        out[i, 3 + r] = acc[r]
+    for r in range(3):
+        for c in range(12):
+            out[i, 6 + 12 * r + c] = Y[i, 6 + 12 * (3 + r) + c]  # d/dt S[θ rows] = S[θ̇ rows]
+            acc_s = fma(minv[3 * r + 2], jac[_DRDP + 24 + c],
+                        fma(minv[3 * r + 1], jac[_DRDP + 12 + c], minv[3 * r] * jac[_DRDP + c]))
+            for k in range(6):
+                acc_s = fma(jx[r, k], Y[i, 6 + 12 * k + c], acc_s)
+            out[i, 42 + 12 * r + c] = acc_s
 
 
 @njit(cache=True)
 def _sensitivity_block(lo, hi, Y, P, x_hat, u_hat, K, out):
-    """out[i] = [f_cl; vec(Ṡ)] for Y[i] = [x; vec(S)] (S row-major 6×12), lo <= i < hi (`eq:sensitivity system`);
-    the products of Ṡ summed in fused multiply-adds (:func:`sts_core.fma.fma`)."""
+    """out[i] = [f_cl; vec(Ṡ)] for lo <= i < hi (:func:`_sensitivity_one`)."""
     jx = np.empty((3, 6))
     for i in range(lo, hi):
-        tr = trig(Y, i)
-        u, mab, minv, acc = _accelerations(Y, P, i, x_hat, u_hat, K, tr)
-        jac = _residual_jacobians(tr, (Y[i, 3], Y[i, 4], Y[i, 5]),
-                                  (P[i, 0], P[i, 1], P[i, 2], P[i, 3], P[i, 4], P[i, 5], P[i, 6], P[i, 7], P[i, 8],
-                                   P[i, 9], P[i, 10], P[i, 11]), u, acc)
-        for c in range(6):  # G = ∂r/∂x − A_τ K_LQR, then the bottom rows of ∂f_cl/∂x = M⁻¹ G
-            g0 = jac[c] - (mab[_A] * K[0, c] + mab[_A + 1] * K[1, c] + mab[_A + 2] * K[2, c] + mab[_A + 3] * K[3, c])
-            g1 = jac[6 + c] - (mab[_A + 4] * K[0, c] + mab[_A + 5] * K[1, c] + mab[_A + 6] * K[2, c]
-                               + mab[_A + 7] * K[3, c])
-            g2 = jac[12 + c] - (mab[_A + 8] * K[0, c] + mab[_A + 9] * K[1, c] + mab[_A + 10] * K[2, c]
-                                + mab[_A + 11] * K[3, c])
-            for r in range(3):
-                jx[r, c] = fma(minv[3 * r + 2], g2, fma(minv[3 * r + 1], g1, minv[3 * r] * g0))
-        for r in range(3):
-            out[i, r] = Y[i, 3 + r]
-            out[i, 3 + r] = acc[r]
-        for r in range(3):
-            for c in range(12):
-                out[i, 6 + 12 * r + c] = Y[i, 6 + 12 * (3 + r) + c]  # d/dt S[θ rows] = S[θ̇ rows]
-                acc_s = fma(minv[3 * r + 2], jac[_DRDP + 24 + c],
-                            fma(minv[3 * r + 1], jac[_DRDP + 12 + c], minv[3 * r] * jac[_DRDP + c]))
-                for k in range(6):
-                    acc_s = fma(jx[r, k], Y[i, 6 + 12 * k + c], acc_s)
-                out[i, 42 + 12 * r + c] = acc_s
+        _sensitivity_one(Y, P, i, x_hat, u_hat, K, jx, out)
 
 
 # Each batch loop twice, as separate functions (numba's cache keys on the function, so one function
@@ -159,21 +171,36 @@ def closed_loop_sensitivity_rhs(Y, P, x_hat, u_hat, K, out):
     (_sensitivity_parallel if len(Y) >= PARALLEL_MIN_BATCH else _sensitivity_serial)(Y, P, x_hat, u_hat, K, out)
 
 
-# The batch right-hand sides as C callbacks of the compiled step (sts_core.sensitivity.STAGE_RHS): the
-# stage's schedule row is [x̂ (6), û (4), K_LQR (4×6, row-major)], as STSClosedLoop.schedule stacks it.
-@njit(cache=True)
+# The batch right-hand sides as C callbacks of the compiled step (sts_core.sensitivity.STAGE_RHS): each sample's
+# stage schedule row is [x̂ (6), û (4), K_LQR (4×6, row-major)], as STSClosedLoop.schedule stacks it.
+@njit(cache=True, inline="always")
 def _unpack_schedule(S):
-    return S[0:6], S[6:10], S[10:34].reshape((4, 6))  # views: a stage's call allocates nothing (one sample a call)
+    return S[0:6], S[6:10], S[10:34].reshape((4, 6))  # views: a stage's call allocates nothing
+
+
+@njit(cache=True)
+def _rhs_rows(n, X, P, rows, out):
+    """out[i] = f_cl(t_i, X[i], P[i]), each sample at its own time's row."""
+    for i in range(n):
+        x_hat, u_hat, K = _unpack_schedule(rows[i])
+        _rhs_one(X, P, i, x_hat, u_hat, K, out)
+
+
+@njit(cache=True)
+def _sensitivity_rows(n, Y, P, rows, out):
+    """out[i] = [f_cl; vec(Ṡ)] at (t_i, Y[i], P[i]), each sample at its own time's row."""
+    jx = np.empty((3, 6))
+    for i in range(n):
+        x_hat, u_hat, K = _unpack_schedule(rows[i])
+        _sensitivity_one(Y, P, i, x_hat, u_hat, K, jx, out)
 
 
 def stage_rhs(n, y, p, sched, out):
-    x_hat, u_hat, K = _unpack_schedule(carray(sched, (34,)))
-    _rhs_block(0, n, carray(y, (n, 6)), carray(p, (n, 12)), x_hat, u_hat, K, carray(out, (n, 6)))
+    _rhs_rows(n, carray(y, (n, 6)), carray(p, (n, 12)), carray(sched, (n, 34)), carray(out, (n, 6)))
 
 
 def stage_sensitivity_rhs(n, y, p, sched, out):
-    x_hat, u_hat, K = _unpack_schedule(carray(sched, (34,)))
-    _sensitivity_block(0, n, carray(y, (n, 78)), carray(p, (n, 12)), x_hat, u_hat, K, carray(out, (n, 78)))
+    _sensitivity_rows(n, carray(y, (n, 78)), carray(p, (n, 12)), carray(sched, (n, 34)), carray(out, (n, 78)))
 
 
 @njit(cache=True)
