@@ -175,7 +175,7 @@ def resolve_search(search: Search, base: RunConfig | None = None, overrides: dic
             raise SearchError(f"{search.source}: run.{section}: expected a table")
         run.setdefault(section, {}).update(table)
     try:
-        shared = RunConfig.from_dict(run, describe=False, **(overrides or {}))
+        shared = RunConfig.from_dict(run, base=search.folder, describe=False, **(overrides or {}))
     except ConfigError as exc:
         raise SearchError("\n".join(f"{search.source}: run.{line}" for line in str(exc).splitlines())) from None
     plugin = plugin_for(shared.system)
