@@ -373,7 +373,6 @@ def _refused(command: str, kind: str, exc: Exception) -> int:
 
 
 def cmd_compare(args) -> int:
-    from .design.compare import run_comparison
     from .config import ConfigError, RunConfig
     from .design.pool import PoolError, load_pool
 
@@ -387,6 +386,8 @@ def cmd_compare(args) -> int:
         return _refused("compare", "configuration", exc)
     _check_outputs(args)
     _start_workers_early(args, drawing=False)  # only once the input is known to be good
+    from .design.compare import run_comparison  # the analysis's modules: only for a pool that is good
+
     record = _on_cluster(args, lambda executor, quiet: run_comparison(pool, args.store, executor, log=_say,
                                                                      quiet_executor=quiet))
     if isinstance(record, int):

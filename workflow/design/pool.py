@@ -281,8 +281,8 @@ def pool_from_tables(raw: dict, where: str, folder: Path | None = None, base: Ru
         if not isinstance(table, dict):
             raise PoolError(f"{where}: run.{section}: expected a table")
         run.setdefault(section, {}).update(table)
-    try:  # a model file's path in [run] is relative to the pool's file
-        shared = RunConfig.from_dict(run, base=folder, **(overrides or {}))
+    try:  # a model file's path in [run] is relative to the pool's file; its keys only: no design is built yet
+        shared = RunConfig.from_dict(run, base=folder, describe=False, **(overrides or {}))
     except ConfigError as exc:
         raise PoolError(f"{where}: run.{exc}") from None
     plugin = plugin_for(shared.system)
