@@ -305,6 +305,21 @@ class RunConfig:
         return _requirements(self.data, self.description)
 
     @property
+    def requirement_names(self) -> tuple[str, ...]:
+        """The names of :attr:`requirements`; for a model file read from its declarations, without building its
+        problem (its LQR design, its kernels): what a pool's default metrics need before its designs are checked."""
+        if self.system != MODEL_SYSTEM or "requirements" in self.__dict__:
+            return tuple(r.name for r in self.requirements)
+        from sts_core.requirements import merge_specs
+
+        from .model_file import declarations_of
+
+        model = self.data["problem"]["model"]
+        shipped = (declarations_of(model["source"], model["file"], json.dumps(self.data["model"], sort_keys=True))
+                   .requirements if self.data["problem"]["system_requirements"] else ())
+        return tuple(spec.get("name") for spec, _ in merge_specs(shipped, self.data["requirement"]))
+
+    @property
     def requirements_key(self) -> str:
         """A hash of the requirements as resolved: the ``requirements`` group answers these."""
         from sts_core.requirements import Requirement  # noqa: F401

@@ -177,9 +177,9 @@ def _metrics(where: str, raw: Any, description, requirements: tuple = ()) -> tup
 def default_metrics(config: RunConfig) -> tuple[Metric, ...]:
     """The metrics of a pool that names none, for a system other than the paper's: each requirement's
     shortfall when the run has requirements, else each state's worst-case deviation over the horizon."""
-    if config.requirements:
-        return tuple(Metric(f"shortfall of {r.name}", "", (), requirement=r.name, group="requirements")
-                     for r in config.requirements)
+    names = config.requirement_names
+    if names:
+        return tuple(Metric(f"shortfall of {n}", "", (), requirement=n, group="requirements") for n in names)
     return tuple(Metric(f"{n} over the horizon", "x", (n,), group="states") for n in config.description.states.names)
 
 
