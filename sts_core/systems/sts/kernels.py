@@ -45,21 +45,22 @@ _A, _B = 9, 21
 _DRDP = 18
 
 
+# A stage's schedule S is one row [x̂ (6), û (4), K_LQR (4×6, row-major)] (34), as STSClosedLoop.schedule stacks it:
+# x̂_c = S[c], û_r = S[6 + r], K_LQR[r, c] = S[10 + 6 r + c].
 @njit(cache=True, inline="always")
-def _input(Y, i, x_hat, u_hat, K, r):
+def _input(Y, i, S, r):
     """u_r = û_r − K_LQR[r] (x − x̂) at x = Y[i, :6]."""
-    acc = u_hat[r]
+    acc = S[6 + r]
     for c in range(6):
-        acc -= K[r, c] * (Y[i, c] - x_hat[c])
+        acc -= S[10 + 6 * r + c] * (Y[i, c] - S[c])
     return acc
 
 
 @njit(cache=True, inline="always")
-def _accelerations(Y, P, i, x_hat, u_hat, K, tr):
+def _accelerations(Y, P, i, S, tr):
     """(u, M_A_b, M⁻¹, θ̈): u = û − K_LQR(x − x̂), the flat M, A_τ, b of :func:`_generated.mass_and_forcing`,
     M⁻¹ (flat, row-major) and θ̈ = M⁻¹(A_τu − F), at x = Y[i, :6], p = P[i], tr = :func:`trig` (Y, i)."""
-    u = (_input(Y, i, x_hat, u_hat, K, 0), _input(Y, i, x_hat, u_hat, K, 1), _input(Y, i, x_hat, u_hat, K, 2),
-         _input(Y, i, x_hat, u_hat, K, 3))
+    u = (_input(Y, i, S, 0), _input(Y, i, S, 1), _input(Y, i, S, 2), _input(Y, i, S, 3))
     mab = _mass_and_forcing(tr, (Y[i, 3], Y[i, 4], Y[i, 5]),
                             (P[i, 0], P[i, 1], P[i, 2], P[i, 3], P[i, 4], P[i, 5], P[i, 6], P[i, 7], P[i, 8], P[i, 9],
                              P[i, 10], P[i, 11]), u)
@@ -77,35 +78,34 @@ def _accelerations(Y, P, i, x_hat, u_hat, K, tr):
 
 
 @njit(cache=True, inline="always")
-def _rhs_one(X, P, i, x_hat, u_hat, K, out):
-    """out[i] = f_cl(t, X[i], P[i]); x_hat, u_hat, K at the stage time."""
-    acc = _accelerations(X, P, i, x_hat, u_hat, K, trig(X, i))[3]
+def _rhs_one(X, P, i, S, out):
+    """out[i] = f_cl(t, X[i], P[i]); S the schedule row at the stage time."""
+    acc = _accelerations(X, P, i, S, trig(X, i))[3]
     out[i, 0], out[i, 1], out[i, 2] = X[i, 3], X[i, 4], X[i, 5]
     out[i, 3], out[i, 4], out[i, 5] = acc[0], acc[1], acc[2]
 
 
 @njit(cache=True)
-def _rhs_block(lo, hi, X, P, x_hat, u_hat, K, out):
-    """out[i] = f_cl(t, X[i], P[i]) for lo <= i < hi; x_hat, u_hat, K at the stage time."""
+def _rhs_block(lo, hi, X, P, S, out):
+    """out[i] = f_cl(t, X[i], P[i]) for lo <= i < hi; S the schedule row at the stage time."""
     for i in range(lo, hi):
-        _rhs_one(X, P, i, x_hat, u_hat, K, out)
+        _rhs_one(X, P, i, S, out)
 
 
 @njit(cache=True, inline="always")
-def _sensitivity_one(Y, P, i, x_hat, u_hat, K, jx, out):
+def _sensitivity_one(Y, P, i, S, jx, out):
     """out[i] = [f_cl; vec(Ṡ)] for Y[i] = [x; vec(S)] (S row-major 6×12) (`eq:sensitivity system`); jx (3, 6)
     scratch; the products of Ṡ summed in fused multiply-adds (:func:`sts_core.fma.fma`)."""
     tr = trig(Y, i)
-    u, mab, minv, acc = _accelerations(Y, P, i, x_hat, u_hat, K, tr)
+    u, mab, minv, acc = _accelerations(Y, P, i, S, tr)
     jac = _residual_jacobians(tr, (Y[i, 3], Y[i, 4], Y[i, 5]),
                               (P[i, 0], P[i, 1], P[i, 2], P[i, 3], P[i, 4], P[i, 5], P[i, 6], P[i, 7], P[i, 8],
                                P[i, 9], P[i, 10], P[i, 11]), u, acc)
     for c in range(6):  # G = ∂r/∂x − A_τ K_LQR, then the bottom rows of ∂f_cl/∂x = M⁻¹ G
-        g0 = jac[c] - (mab[_A] * K[0, c] + mab[_A + 1] * K[1, c] + mab[_A + 2] * K[2, c] + mab[_A + 3] * K[3, c])
-        g1 = jac[6 + c] - (mab[_A + 4] * K[0, c] + mab[_A + 5] * K[1, c] + mab[_A + 6] * K[2, c]
-                           + mab[_A + 7] * K[3, c])
-        g2 = jac[12 + c] - (mab[_A + 8] * K[0, c] + mab[_A + 9] * K[1, c] + mab[_A + 10] * K[2, c]
-                            + mab[_A + 11] * K[3, c])
+        k0, k1, k2, k3 = S[10 + c], S[16 + c], S[22 + c], S[28 + c]  # column c of K_LQR
+        g0 = jac[c] - (mab[_A] * k0 + mab[_A + 1] * k1 + mab[_A + 2] * k2 + mab[_A + 3] * k3)
+        g1 = jac[6 + c] - (mab[_A + 4] * k0 + mab[_A + 5] * k1 + mab[_A + 6] * k2 + mab[_A + 7] * k3)
+        g2 = jac[12 + c] - (mab[_A + 8] * k0 + mab[_A + 9] * k1 + mab[_A + 10] * k2 + mab[_A + 11] * k3)
         for r in range(3):
             jx[r, c] = fma(minv[3 * r + 2], g2, fma(minv[3 * r + 1], g1, minv[3 * r] * g0))
     for r in range(3):
@@ -122,11 +122,11 @@ def _sensitivity_one(Y, P, i, x_hat, u_hat, K, jx, out):
 
 
 @njit(cache=True)
-def _sensitivity_block(lo, hi, Y, P, x_hat, u_hat, K, out):
+def _sensitivity_block(lo, hi, Y, P, S, out):
     """out[i] = [f_cl; vec(Ṡ)] for lo <= i < hi (:func:`_sensitivity_one`)."""
     jx = np.empty((3, 6))
     for i in range(lo, hi):
-        _sensitivity_one(Y, P, i, x_hat, u_hat, K, jx, out)
+        _sensitivity_one(Y, P, i, S, jx, out)
 
 
 # Each batch loop twice, as separate functions (numba's cache keys on the function, so one function
@@ -138,52 +138,50 @@ BLOCK = 16
 
 
 @njit(parallel=True, cache=True)
-def _rhs_parallel(X, P, x_hat, u_hat, K, out):
+def _rhs_parallel(X, P, S, out):
     n = X.shape[0]
     for j in prange((n + BLOCK - 1) // BLOCK):
-        _rhs_block(j * BLOCK, min(n, (j + 1) * BLOCK), X, P, x_hat, u_hat, K, out)
+        _rhs_block(j * BLOCK, min(n, (j + 1) * BLOCK), X, P, S, out)
 
 
 @njit(cache=True)
-def _rhs_serial(X, P, x_hat, u_hat, K, out):
-    _rhs_block(0, X.shape[0], X, P, x_hat, u_hat, K, out)
+def _rhs_serial(X, P, S, out):
+    _rhs_block(0, X.shape[0], X, P, S, out)
 
 
 @njit(parallel=True, cache=True)
-def _sensitivity_parallel(Y, P, x_hat, u_hat, K, out):
+def _sensitivity_parallel(Y, P, S, out):
     n = Y.shape[0]
     for j in prange((n + BLOCK - 1) // BLOCK):
-        _sensitivity_block(j * BLOCK, min(n, (j + 1) * BLOCK), Y, P, x_hat, u_hat, K, out)
+        _sensitivity_block(j * BLOCK, min(n, (j + 1) * BLOCK), Y, P, S, out)
 
 
 @njit(cache=True)
-def _sensitivity_serial(Y, P, x_hat, u_hat, K, out):
-    _sensitivity_block(0, Y.shape[0], Y, P, x_hat, u_hat, K, out)
+def _sensitivity_serial(Y, P, S, out):
+    _sensitivity_block(0, Y.shape[0], Y, P, S, out)
+
+
+def _row(x_hat, u_hat, K) -> np.ndarray:
+    return np.concatenate([np.ravel(x_hat), np.ravel(u_hat), np.ravel(K)]).astype(float)
 
 
 def closed_loop_rhs(X, P, x_hat, u_hat, K, out):
-    """out[i] = f_cl(t, X[i], P[i]) for the batch (threaded for large batches)."""
-    (_rhs_parallel if len(X) >= PARALLEL_MIN_BATCH else _rhs_serial)(X, P, x_hat, u_hat, K, out)
+    """out[i] = f_cl(t, X[i], P[i]) for the batch at one time's schedule (threaded for large batches)."""
+    (_rhs_parallel if len(X) >= PARALLEL_MIN_BATCH else _rhs_serial)(X, P, _row(x_hat, u_hat, K), out)
 
 
 def closed_loop_sensitivity_rhs(Y, P, x_hat, u_hat, K, out):
-    """out[i] = [f_cl; vec(Ṡ)] for the batch (threaded for large batches)."""
-    (_sensitivity_parallel if len(Y) >= PARALLEL_MIN_BATCH else _sensitivity_serial)(Y, P, x_hat, u_hat, K, out)
+    """out[i] = [f_cl; vec(Ṡ)] for the batch at one time's schedule (threaded for large batches)."""
+    (_sensitivity_parallel if len(Y) >= PARALLEL_MIN_BATCH else _sensitivity_serial)(Y, P, _row(x_hat, u_hat, K), out)
 
 
-# The batch right-hand sides as C callbacks of the compiled step (sts_core.sensitivity.STAGE_RHS): each sample's
-# stage schedule row is [x̂ (6), û (4), K_LQR (4×6, row-major)], as STSClosedLoop.schedule stacks it.
-@njit(cache=True, inline="always")
-def _unpack_schedule(S):
-    return S[0:6], S[6:10], S[10:34].reshape((4, 6))  # views: a stage's call allocates nothing
-
-
+# The batch right-hand sides as C callbacks of the compiled step (sts_core.sensitivity.STAGE_RHS): each sample at
+# its own schedule row.
 @njit(cache=True)
 def _rhs_rows(n, X, P, rows, out):
     """out[i] = f_cl(t_i, X[i], P[i]), each sample at its own time's row."""
     for i in range(n):
-        x_hat, u_hat, K = _unpack_schedule(rows[i])
-        _rhs_one(X, P, i, x_hat, u_hat, K, out)
+        _rhs_one(X, P, i, rows[i], out)
 
 
 @njit(cache=True)
@@ -191,8 +189,7 @@ def _sensitivity_rows(n, Y, P, rows, out):
     """out[i] = [f_cl; vec(Ṡ)] at (t_i, Y[i], P[i]), each sample at its own time's row."""
     jx = np.empty((3, 6))
     for i in range(n):
-        x_hat, u_hat, K = _unpack_schedule(rows[i])
-        _sensitivity_one(Y, P, i, x_hat, u_hat, K, jx, out)
+        _sensitivity_one(Y, P, i, rows[i], jx, out)
 
 
 def stage_rhs(n, y, p, sched, out):
