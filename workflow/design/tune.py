@@ -13,8 +13,8 @@ designs (the paper's and the authors' TCST controller for STS; the nominal desig
   scores (its metrics, normalised by the baseline design's at the same fidelity).
 - **Promote**: successive halving: the best ``fidelity.keep`` of them re-analysed at each of
   ``fidelity.rungs`` sample counts, and cut again.
-- **Local search** (``local.evaluations`` > 0): Nelder–Mead in the log-factors from the best promoted
-  design, at the screen's fidelity.
+- **Local search** (``local.evaluations`` > 0): Nelder–Mead in the log-factors from each of the ``local.starts``
+  best promoted designs, at the screen's fidelity, the searches' points of each round evaluated as one batch.
 - **Confirm**: the best ``fidelity.finalists``, beside the reference designs (always), with the shared run
   configuration: 500 + 500 samples, the corners, the refinement and the
   holdout bound — the analysis of ``sts-reach run`` — ranked as ``sts-reach compare`` ranks.
@@ -30,6 +30,7 @@ from __future__ import annotations
 import copy
 import json
 import math
+import threading
 import time
 import tomllib
 from dataclasses import dataclass, field
@@ -77,10 +78,13 @@ class Dimension:
         return self.variable if self.size == 1 else f"{self.variable}[{self.index}]"
 
     def value(self, u: float) -> float:
-        """The value at u ∈ [0, 1)."""
+        """The value at u ∈ [0, 1] (the local search reaches the cube's faces), within [low, high]: at u = 1 the
+        power's rounding gave 40.00000000000001 of a range [2, 40], which the pool refused."""
         if self.scale == "log":
-            return float(10 ** (math.log10(self.low) + (math.log10(self.high) - math.log10(self.low)) * u))
-        return float(self.low + (self.high - self.low) * u)
+            v = 10 ** (math.log10(self.low) + (math.log10(self.high) - math.log10(self.low)) * u)
+        else:
+            v = self.low + (self.high - self.low) * u
+        return float(min(max(v, self.low), self.high))
 
 
 @dataclass(frozen=True)
@@ -104,6 +108,7 @@ class Search:
     dimensions: tuple[Dimension, ...] = ()
     references: tuple[dict, ...] = ()
     nominal: dict = field(default_factory=dict)  # each searched variable's nominal value (the baseline's)
+    local_starts: int = 2  # Nelder–Mead searches side by side, from the best designs so far
 
     @property
     def labels(self) -> list[str]:
@@ -248,7 +253,7 @@ def search_from_tables(raw: dict, where: str = "the search", folder: Path | None
     budget, fidelity, local = raw.get("budget", {}), raw.get("fidelity", {}), raw.get("local", {})
     for section, table, keys in (("budget", budget, ("designs", "seed")),
                                  ("fidelity", fidelity, ("screen", "rungs", "keep", "finalists")),
-                                 ("local", local, ("evaluations",))):
+                                 ("local", local, ("evaluations", "starts"))):
         extra = sorted(set(table) - set(keys))
         if extra:
             raise SearchError(f"{where}: {section}.{extra[0]}: unknown key (known: {', '.join(keys)})")
@@ -266,9 +271,10 @@ def search_from_tables(raw: dict, where: str = "the search", folder: Path | None
         raise SearchError(f"{where}: fidelity.keep: the fraction promoted at each rung, in (0, 1), got {keep!r}")
     finalists = _integer(fidelity, "fidelity", "finalists", 3, 1, where)
     evaluations = _integer(local, "local", "evaluations", 0, 0, where)
+    starts = _integer(local, "local", "starts", 2, 1, where)
     tables = {k: copy.deepcopy(raw[k]) for k in ("run", "metric", "compare") if k in raw}
     return Search(space, designs, seed, screen, tuple(rungs), float(keep), finalists, evaluations, tables, where,
-                  folder)
+                  folder, local_starts=starts)
 
 
 def load_search(path: str | Path | None = None) -> Search:
@@ -398,38 +404,112 @@ def run_tune(search: Search, path: str | Path, executor, log: Callable[[str], No
     return record
 
 
+class _Rounds:
+    """Searches running in threads, each asking for one evaluation at a time; the caller answers, in one batch,
+    every search still running once each of them waits (so a round's designs are a function of the searches alone,
+    not of the threads' timing)."""
+
+    def __init__(self, n: int):
+        self.cond = threading.Condition()
+        self.running, self.asked, self.answers = set(range(n)), {}, {}
+        self.error: BaseException | None = None
+        self.closed = False
+
+    def ask(self, j: int, u: np.ndarray) -> float:
+        with self.cond:
+            self.asked[j] = u
+            self.cond.notify_all()
+            self.cond.wait_for(lambda: j in self.answers or self.closed)
+            if j not in self.answers:
+                raise RuntimeError("the local search was stopped")
+            return self.answers.pop(j)
+
+    def finish(self, j: int, error: BaseException | None = None) -> None:
+        with self.cond:
+            self.running.discard(j)
+            self.error = self.error or error
+            self.cond.notify_all()
+
+    def requests(self) -> dict[int, np.ndarray]:
+        """Search → the point it asks, once every running search asks; {} when all have finished."""
+        with self.cond:
+            self.cond.wait_for(lambda: set(self.asked) == self.running)
+            if self.error is not None:
+                raise self.error
+            out, self.asked = self.asked, {}
+            return out
+
+    def answer(self, scores: dict[int, float]) -> None:
+        with self.cond:
+            self.answers.update(scores)
+            self.cond.notify_all()
+
+    def close(self) -> None:
+        with self.cond:
+            self.closed = True
+            self.cond.notify_all()
+
+
 def _local_search(search: Search, entries: dict[str, dict], alive: list[str], root: Path, executor, log, quiet,
                   record: TuneRecord, base, overrides) -> list[str]:
-    """Nelder–Mead over the unit cube of the search (log-factors) from the best design so far, each evaluation a
-    design at the screen's fidelity (its score normalised by the baseline's there, which the screen computed);
-    the designs it finds join the ranking by that score."""
+    """Nelder–Mead over the unit cube of the search (log-factors) from each of the ``local.starts`` best designs so
+    far, the evaluations split between them; each round, the point every search asks is evaluated in one batch (a
+    design at the screen's fidelity, its score normalised by the baseline's there, which the screen computed), so
+    that the cluster's workers share them. The designs found join the ranking by that score."""
     from scipy.optimize import minimize
 
     if not alive:
         return alive
     fidelity = {**SCREEN, "sampling": {**SCREEN["sampling"], "samples": search.screen}}
     screened = record.stages[f"screen (N = {search.screen})"]["score"]
-    found: dict[str, float] = {}
-    x0 = search.points()[int(alive[0][1:])]
-    seen = {tuple(x0): screened[alive[0]]}  # the start is a screened design: not evaluated again
+    starts = alive[:min(search.local_starts, search.local)]
+    budgets = [search.local // len(starts) + (j < search.local % len(starts)) for j in range(len(starts))]
+    rounds = _Rounds(len(starts))
 
-    def f(u: np.ndarray) -> float:
-        u = np.clip(u, 0.0, 1.0)
-        if tuple(u) in seen:
+    def run(j: int) -> None:
+        x0 = search.points()[int(starts[j][1:])]
+        seen = {tuple(x0): screened[starts[j]]}  # the start is a screened design: not evaluated again
+        spent = 0
+
+        def f(u: np.ndarray) -> float:
+            nonlocal spent
+            u = np.clip(u, 0.0, 1.0)
+            if tuple(u) in seen:
+                return seen[tuple(u)]
+            if spent == budgets[j]:  # the budget spent (scipy may ask once more)
+                return 1e9
+            spent += 1
+            score = rounds.ask(j, u)
+            seen[tuple(u)] = score if np.isfinite(score) else 1e9
             return seen[tuple(u)]
-        if len(found) == search.local:  # the budget spent (scipy may ask once more)
-            return 1e9
-        name = f"nm{len(found):03d}"
-        entries[name] = search.entry(u, name)
-        score = _evaluate(_stage_pool(search, [search.references[0], entries[name]], fidelity, base, overrides), root,
-                          quiet or executor, lambda m: None, f"local search {name}", record)[name]
-        found[name] = float(score)
-        seen[tuple(u)] = float(score) if np.isfinite(score) else 1e9
-        return seen[tuple(u)]
 
-    minimize(f, x0, method="Nelder-Mead", options={"maxfev": search.local + 1})  # the start counts
+        try:
+            minimize(f, x0, method="Nelder-Mead", options={"maxfev": budgets[j] + 1})  # the start counts
+        except BaseException as exc:  # noqa: BLE001: re-raised by the caller's thread
+            rounds.finish(j, exc)
+        else:
+            rounds.finish(j)
+
+    threads = [threading.Thread(target=run, args=(j,), daemon=True) for j in range(len(starts))]
+    for t in threads:
+        t.start()
+    found: dict[str, float] = {}
+    try:
+        while asked := rounds.requests():
+            names = {j: f"nm{len(found) + k:03d}" for k, j in enumerate(sorted(asked))}
+            for j, name in names.items():
+                entries[name] = search.entry(asked[j], name)
+            score = _evaluate(_stage_pool(search, [search.references[0], *(entries[n] for n in names.values())],
+                                          fidelity, base, overrides), root, quiet or executor, lambda m: None,
+                              f"local search {names[min(names)]}", record)
+            found.update({name: float(score[name]) for name in names.values()})
+            rounds.answer({j: float(score[name]) for j, name in names.items()})
+    finally:
+        rounds.close()
+        for t in threads:
+            t.join()
     _merge_stages(record, "local search")
-    log(f"local search: {len(found)} designs from {alive[0]} (screen score {screened.get(alive[0])}), best "
+    log(f"local search: {len(found)} designs from {', '.join(starts)}, best "
         f"{min(found.values(), default=float('nan')):.4g}")
     ranked = {**{a: screened[a] for a in alive if screened.get(a) is not None}, **found}
     return _best(ranked, len(ranked))
@@ -528,7 +608,7 @@ def _write_screen(search: Search, entries: dict[str, dict], record: TuneRecord, 
                                      "search": json.dumps({"designs": search.designs, "seed": search.seed,
                                                            "screen": search.screen, "rungs": list(search.rungs),
                                                            "keep": search.keep, "finalists": search.finalists,
-                                                           "local": search.local,
+                                                           "local": search.local, "local_starts": search.local_starts,
                                                            "space": {d.label: [d.low, d.high, d.scale]
                                                                      for d in search.dimensions}}),
                                      "references": json.dumps(list(references))})

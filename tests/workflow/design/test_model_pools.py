@@ -65,3 +65,18 @@ def test_a_pool_whose_model_file_is_not_beside_it_names_the_path(tmp_path):
     (tmp_path / "search.toml").write_text((MODELS / "pendulum_search.toml").read_text())
     with pytest.raises(SearchError, match=r"run\.problem\.model: \S*/pendulum\.py: cannot read the model file"):
         resolve_search(load_search(tmp_path / "search.toml"))
+
+
+def test_a_searched_value_at_the_face_of_the_cube_is_its_ranges_end():
+    """The local search clips its points to [0, 1]: u = 1 of the pendulum's ωc range [2, 40] is 40, not the power's
+    40.000000000000014, which the pool refused as outside the range (and stopped the search)."""
+    search = resolve_search(load_search(MODELS / "pendulum_search.toml"))
+    for dim in search.dimensions:
+        assert dim.low <= dim.value(0.0) < dim.value(1.0) <= dim.high
+    assert search.dimensions[0].value(1.0) == 40.0
+    entry = search.entry(np.ones(len(search.dimensions)), "corner")
+    load_pool_entry = {**search.tables, "design": [{"name": "nominal"}, entry]}
+    from workflow.design.pool import pool_from_tables
+
+    pool = pool_from_tables(load_pool_entry, "the search", MODELS, describe=False)
+    assert pool.names == ("nominal", "corner")

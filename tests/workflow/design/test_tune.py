@@ -188,6 +188,16 @@ def test_the_local_search_evaluates_its_designs_at_the_screens_fidelity_and_they
     assert names[-4:] == [f"nm{k:03d}" for k in range(4)]
     w = screen.design_value.sel(design=names[-4:]).values
     assert np.all((w >= 0.5) & (w <= 2.0))
+    # two searches side by side (local.starts = 2), two evaluations each: the first round is one point of each,
+    # a vertex of its initial simplex, one coordinate away from its own start among the promoted designs
+    promoted = record.stages[RUNG]["designs"][2:]
+    P = screen.design_value.sel(design=promoted).values
+
+    def origins(v):
+        return {promoted[k] for k in range(len(P)) if np.sum(~np.isclose(v, P[k], rtol=1e-12, atol=0)) == 1}
+
+    assert origins(w[0]) and origins(w[1]) and origins(w[0]).isdisjoint(origins(w[1]))
+    assert local.stages["local search"]["designs"] == ["paper", *found]
     keys = screen.design_key.sel(stage=SCREEN, design=names[-4:]).values
     paper = deviation(copy, str(screen.design_key.sel(stage=SCREEN, design="paper").item()), "bounds")
     by_hand = np.array([(deviation(copy, str(k), "bounds") / paper) @ np.array([1.0, 2.0]) / 3.0 for k in keys])
