@@ -5,6 +5,8 @@ from pathlib import Path
 
 import pytest
 
+from ..conftest import shared_once
+
 SMALL = """
 [sampling]
 samples = 24
@@ -83,11 +85,31 @@ def sts_reach(*args: str, env: dict | None = None, check: bool = True) -> subpro
     return proc
 
 
+def _completed(proc: subprocess.CompletedProcess) -> dict:
+    return {"args": proc.args, "returncode": proc.returncode, "stdout": proc.stdout, "stderr": proc.stderr}
+
+
 @pytest.fixture(scope="session")
 def default_run(tmp_path_factory) -> tuple[Path, Path, subprocess.CompletedProcess]:
     """`sts-reach run` as a user first runs it: no configuration (the paper's 500 + 500 samples, the corners,
-    the refinement), a local cluster of 2 workers, the report; (store, report folder, the process)."""
-    folder = tmp_path_factory.mktemp("default-run")
-    proc = sts_reach("run", "--workers", "2", "--store", str(folder / "sts-reach.zarr"),
-                     "--out", str(folder / "sts-reach-report"))
-    return folder / "sts-reach.zarr", folder / "sts-reach-report", proc
+    the refinement), a local cluster of 2 workers, the report; (store, report folder, the process). Run once per
+    session (the first worker that asks; tests/conftest.py: shared_once); its users only read it."""
+    def build(folder: Path) -> dict:
+        return _completed(sts_reach("run", "--workers", "2", "--store", str(folder / "sts-reach.zarr"),
+                                    "--out", str(folder / "sts-reach-report")))
+
+    folder, proc = shared_once(tmp_path_factory, "default-run", build)
+    return folder / "sts-reach.zarr", folder / "sts-reach-report", subprocess.CompletedProcess(**proc)
+
+
+@pytest.fixture(scope="session")
+def reference_store(tmp_path_factory) -> Path:
+    """An uninterrupted serial run of the small configuration (SMALL, no report): what every faulty or repaired
+    run must equal. Run once per session (tests/conftest.py: shared_once); a test that changes it copies it."""
+    def build(folder: Path) -> None:
+        config = folder / "small.toml"
+        config.write_text(SMALL)
+        sts_reach("run", "--config", str(config), "--store", str(folder / "ref.zarr"), "--serial", "--no-report")
+
+    folder, _ = shared_once(tmp_path_factory, "reference", build)
+    return folder / "ref.zarr"

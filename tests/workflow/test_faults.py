@@ -41,16 +41,7 @@ def _free_port() -> int:
         return s.getsockname()[1]
 
 
-@pytest.fixture(scope="module")
-def reference_store(tmp_path_factory):
-    """An uninterrupted serial run of the small configuration: what every faulty run must equal."""
-    from .conftest import SMALL
-
-    tmp = tmp_path_factory.mktemp("reference")
-    config = tmp / "small.toml"
-    config.write_text(SMALL)
-    sts_reach("run", "--config", str(config), "--store", str(tmp / "ref.zarr"), "--serial", "--no-report")
-    return tmp / "ref.zarr"
+# reference_store: tests/workflow/conftest.py (one serial run of SMALL per session, shared with test_repair.py)
 
 
 class ProcessCluster:

@@ -27,7 +27,7 @@ from storage.lock import LOCK_NAME
 from storage.schema import COMPLETION
 
 from .conftest import SMALL, sts_reach
-from .test_faults import _held_pid, reference_store  # noqa: F401 (the fixture)
+from .test_faults import _held_pid
 
 GROUPS = ("reference", "samples", "validation", "bounds", "convergence", "sensitivity")
 
@@ -92,7 +92,7 @@ def flip_bytes(path: Path, seed: int, n: int = 4) -> None:
 
 
 @pytest.fixture
-def copy_of(tmp_path, reference_store):  # noqa: F811
+def copy_of(tmp_path, reference_store):
     def make(name: str = "copy.zarr") -> Path:
         store = tmp_path / name
         shutil.copytree(reference_store, store)
@@ -101,7 +101,7 @@ def copy_of(tmp_path, reference_store):  # noqa: F811
 
 
 def test_damage_that_keeps_the_size_is_found_by_verify_and_repaired_bit_identically(tmp_path, small_config, copy_of,
-                                                                                     reference_store):  # noqa: F811
+                                                                                     reference_store):
     store = copy_of()
     target = chunk_file(store, "samples", "S_x", 1)
     size = target.stat().st_size
@@ -126,7 +126,7 @@ def test_damage_that_keeps_the_size_is_found_by_verify_and_repaired_bit_identica
 
 
 def test_a_damaged_derived_group_is_recomputed_from_the_samples_never_served(small_config, copy_of,
-                                                                            reference_store):  # noqa: F811
+                                                                            reference_store):
     store = copy_of()
     target = chunk_file(store, "bounds", "x_upper", 0)
     flip_bytes(target, seed=5)
@@ -156,7 +156,7 @@ def test_a_damaged_root_zarr_json_is_one_line_naming_it_in_status_run_and_report
 
 @pytest.mark.parametrize("damage", ["array metadata", "array missing", "completion record metadata"])
 def test_damaged_group_metadata_is_reported_and_the_group_computed_again(small_config, copy_of, reference_store,
-                                                                         damage):  # noqa: F811
+                                                                         damage):
     store = copy_of()
     if damage == "array metadata":
         (store / "samples" / "S_x" / "zarr.json").write_bytes(b"\x00\xff garbage")
@@ -187,7 +187,7 @@ KILL_POINTS = [MID_CHUNK, "template:validation", "template:samples", "group:refe
 
 @pytest.mark.parametrize("point", KILL_POINTS)
 def test_a_run_killed_in_the_middle_of_a_write_resumes_to_an_identical_store(tmp_path, small_config, reference_store,
-                                                                             point):  # noqa: F811
+                                                                             point):
     store, hold = tmp_path / "killed.zarr", tmp_path / "held"
     with held_at(point, hold, "run", "--config", str(small_config), "--store", str(store), "--serial",
                  "--no-report") as proc:
@@ -215,7 +215,7 @@ def test_a_run_killed_in_the_middle_of_a_write_resumes_to_an_identical_store(tmp
 
 
 def test_a_run_killed_while_replacing_a_group_leaves_none_half_and_resumes(tmp_path, small_config, copy_of,
-                                                                          reference_store):  # noqa: F811
+                                                                          reference_store):
     """A chunk file deleted, so the rerun computes it again and replaces every derived group: killed after the
     old bounds are renamed away, before anything takes their place."""
     store, hold = copy_of(), tmp_path / "held"

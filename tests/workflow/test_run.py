@@ -1,6 +1,7 @@
 """End to end through the command line, resume after a killed run, refusals."""
 
 import json
+import shutil
 
 import numpy as np
 import xarray as xr
@@ -88,9 +89,8 @@ def test_end_to_end_on_a_local_cluster(tmp_path, small_config):
     assert again["computed_chunks"] == {"samples": 0, "validation": 0}
 
 
-def test_killed_run_resumes_with_only_the_missing_chunks(tmp_path, small_config):
-    whole, broken = tmp_path / "whole.zarr", tmp_path / "broken.zarr"
-    sts_reach("run", "--config", str(small_config), "--store", str(whole), "--serial", "--no-report")
+def test_killed_run_resumes_with_only_the_missing_chunks(tmp_path, small_config, reference_store):
+    whole, broken = reference_store, tmp_path / "broken.zarr"  # whole: the uninterrupted serial run of SMALL
     # Kill the run for real, between the data of samples chunk 1 and its completion record.
     proc = sts_reach("run", "--config", str(small_config), "--store", str(broken), "--serial", "--no-report",
                      env={"STS_REACH_DIE_AT": "chunk:samples:1:data"}, check=False)
@@ -106,9 +106,9 @@ def test_killed_run_resumes_with_only_the_missing_chunks(tmp_path, small_config)
         np.testing.assert_array_equal(a[name].values, b[name].values, err_msg=name)
 
 
-def test_a_store_of_another_configuration_is_refused(tmp_path, small_config):
+def test_a_store_of_another_configuration_is_refused(tmp_path, small_config, reference_store):
     store = tmp_path / "run.zarr"
-    sts_reach("run", "--config", str(small_config), "--store", str(store), "--serial", "--no-report")
+    shutil.copytree(reference_store, store)  # a finished serial run of small_config (SMALL), changed below
     before = sorted(p.relative_to(store) for p in store.rglob("*"))
     proc = sts_reach("run", "--config", str(small_config), "--store", str(store), "--serial", "--no-report",
                      "--samples", "32", check=False)

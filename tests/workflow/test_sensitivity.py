@@ -4,6 +4,7 @@ Sobol indices from new simulations (scipy.stats.sobol_indices), a resumed run, a
 never reads a sensitivity back."""
 
 import json
+import shutil
 
 import numpy as np
 import pytest
@@ -14,6 +15,7 @@ from workflow.config import RunConfig
 from workflow.executors import SerialExecutor
 from workflow.pipeline import run_analysis
 
+from ..conftest import shared_once
 from .conftest import sts_reach
 
 SYSTEMS = (("x", "state"), ("y", "output"), ("u", "input"))
@@ -122,13 +124,24 @@ def _group_bytes(store, group):
     return {name: ds[name].values.tobytes() for name in ds.variables}, {k: v for k, v in ds.attrs.items() if k != "timings"}
 
 
-def test_a_run_killed_before_the_sensitivity_group_computes_only_that_group_again(tmp_path):
+@pytest.fixture(scope="session")
+def short_run(tmp_path_factory):
+    """An uninterrupted serial run of SHORT (no report), once per session; the tests that change it copy it."""
+    def build(folder):
+        (folder / "short.toml").write_text(SHORT)
+        sts_reach("run", "--config", str(folder / "short.toml"), "--serial", "--no-report", "--store",
+                  str(folder / "whole.zarr"))
+
+    folder, _ = shared_once(tmp_path_factory, "short-run", build)
+    return folder / "whole.zarr"
+
+
+def test_a_run_killed_before_the_sensitivity_group_computes_only_that_group_again(tmp_path, short_run):
     """Killed just before the sensitivity group is written, the next run computes that group and the
     requirements after it (its record names no other phase and no chunk) and it is bit-identical to an uninterrupted run's."""
     config = tmp_path / "short.toml"
     config.write_text(SHORT)
     run = ("run", "--config", str(config), "--serial", "--no-report")
-    sts_reach(*run, "--store", str(tmp_path / "whole.zarr"))
     killed = sts_reach(*run, "--store", str(tmp_path / "killed.zarr"), env={"STS_REACH_DIE_AT": "group:sensitivity:before"},
                        check=False)
     assert killed.returncode == 99  # the hook's exit: the kill happened there
@@ -140,17 +153,17 @@ def test_a_run_killed_before_the_sensitivity_group_computes_only_that_group_agai
     assert set(record["timings_s"]) == {"reference", "integrations", "sensitivity analysis", "vertex values",
                                         "requirements"}
     assert not any(record["computed_chunks"].values())
-    assert _group_bytes(tmp_path / "killed.zarr", "sensitivity") == _group_bytes(tmp_path / "whole.zarr", "sensitivity")
+    assert _group_bytes(tmp_path / "killed.zarr", "sensitivity") == _group_bytes(short_run, "sensitivity")
 
 
-def test_a_recomputed_chunk_makes_every_derived_group_go_first(tmp_path, monkeypatch):
+def test_a_recomputed_chunk_makes_every_derived_group_go_first(tmp_path, monkeypatch, short_run):
     """A chunk recomputed (its completion record cleared) and a run killed before the sensitivity group:
     the store is left without that group and without the others it replaced, never with the old ones
     beside the new bounds; the next run rebuilds them."""
     config = tmp_path / "short.toml"
     config.write_text(SHORT)
     run = ("run", "--config", str(config), "--serial", "--no-report", "--store", str(tmp_path / "s.zarr"))
-    sts_reach(*run)
+    shutil.copytree(short_run, tmp_path / "s.zarr")  # a finished run of SHORT, changed below
     before = _group_bytes(tmp_path / "s.zarr", "sensitivity")
     import zarr
 
