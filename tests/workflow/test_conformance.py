@@ -15,10 +15,17 @@ SMALL = {"sampling": {"samples": 24, "chunk_size": 8, "validation_samples": 32, 
          "falsification": {"starts": 2, "max_calls": 3, "max_iterations": 2}}
 
 
-def test_affine_system_gives_its_exact_reachable_set(tmp_path):
+@pytest.fixture(scope="module")
+def affine(tmp_path_factory):
+    """The affine system through every check of check_problem (its serial and dask runs, the Jacobians, the
+    attributes), once for the two tests that read its results."""
+    return check_problem(AFFINE, SMALL, tmp_path_factory.mktemp("affine"))
+
+
+def test_affine_system_gives_its_exact_reachable_set(affine):
     """S^x does not depend on p, so Proposition 1 is exact: the pipeline's x, y and u
     over-approximations equal the closed-form interval hull (to the integration tolerance)."""
-    tree = check_problem(AFFINE, SMALL, tmp_path)
+    tree = affine
     lo, up = affine_exact_hull(tree["reference"].ds["time"].values)
     for group in ("bounds", "falsified"):
         ds = tree[group].ds
@@ -31,10 +38,10 @@ def test_affine_system_gives_its_exact_reachable_set(tmp_path):
     assert list(tree["bounds"].ds["output"].values) == ["y1", "y2", "y3"]
 
 
-def test_affine_system_gives_its_closed_form_sensitivity_analysis(tmp_path):
+def test_affine_system_gives_its_closed_form_sensitivity_analysis(affine):
     """S^x = A⁻¹(e^{At} − I) B does not depend on p: ν = S² exactly, the width shares are |S_ij| w_j / Σ_j,
     and C = E_t[S̃ᵀS̃] in closed form (σ from the stored variances)."""
-    tree = check_problem(AFFINE, SMALL, tmp_path)
+    tree = affine
     gsa = tree["sensitivity"].ds
     t = gsa["time"].values
     system = AffineClosedLoop()
