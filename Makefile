@@ -16,5 +16,6 @@ install: $(BIN)/sts-reach
 run: install  # exit statuses 4, 6 and 7 are the analysis' answers (sts-reach --help), not failures
 	$(BIN)/sts-reach run || [ $$? -ge 4 ]
 
-test: install  # -n 2 --dist loadfile: both cores, each test file's module fixtures built once, on one worker
-	$(BIN)/python -m pytest -q -n 2 --dist loadfile
+test: install  # -n 2: both cores; --dist loadgroup: the tests of a file's module fixtures on one worker (built once),
+	# every other test to whichever worker is free, heaviest first (tests/conftest.py; --no-loadscope-reorder keeps that order)
+	$(BIN)/python -m pytest -q -n 2 --dist loadgroup --no-loadscope-reorder
