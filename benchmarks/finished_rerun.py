@@ -1,4 +1,4 @@
-"""Wall clock of `sts-reach run` on a store it has finished (workflow.finished), against the full path on the
+"""Wall clock of `sts-reach run` on a store it has finished (workflow.run.finished), against the full path on the
 same store (the report's stamp removed: the cluster, the reference, the checks and the report, as every rerun
 took before), alternately, each run beside the machine check.
 

@@ -54,7 +54,7 @@ def integration_cost(repeats: int) -> dict:
     from sts_core import integrate, latin_hypercube
     from tests.sts_core import pendulum_reference as reference
     from workflow.config import RunConfig
-    from workflow.tasks import limit_threads
+    from workflow.run.tasks import limit_threads
 
     limit_threads(1)
     model = RunConfig.from_dict({"problem": {"system": "pendulum"}}).description

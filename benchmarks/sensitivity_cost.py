@@ -49,7 +49,7 @@ def chunk_share(repeats: int = 7) -> dict:
     from sts_core import latin_hypercube
     from sts_core.bounds import sampled_bounds
     from workflow.config import RunConfig
-    from workflow.tasks import _stacked, chunk_summaries, limit_threads, simulate
+    from workflow.run.tasks import _stacked, chunk_summaries, limit_threads, simulate
 
     limit_threads(1)
     config = RunConfig.from_dict(None)

@@ -24,8 +24,8 @@ import json, sys, tempfile, time
 import numpy as np
 from storage.store import Store
 from workflow.config import RunConfig
-from workflow.pipeline import open_store, prepare_store
-from workflow.tasks import run_chunk
+from workflow.run.pipeline import open_store, prepare_store
+from workflow.run.tasks import run_chunk
 
 config = RunConfig.from_file(None)
 folder = tempfile.mkdtemp()

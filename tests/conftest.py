@@ -48,15 +48,15 @@ HEAVIEST_FIRST = (
     "tests/workflow/test_model_designs.py",
     "tests/workflow/test_repair.py",
     "tests/workflow/test_faults.py",
-    "tests/workflow/test_requirements.py",
+    "tests/workflow/run/test_requirements.py",
     "tests/workflow/test_cli.py",
     "tests/workflow/test_model_files.py",
-    "tests/workflow/test_trust.py",
-    "tests/workflow/test_sensitivity.py",
+    "tests/workflow/run/test_trust.py",
+    "tests/workflow/run/test_sensitivity.py",
     "tests/workflow/test_conformance.py",
-    "tests/workflow/test_run.py",
-    "tests/workflow/test_finished.py",
-    "tests/workflow/test_executors.py",
+    "tests/workflow/run/test_run.py",
+    "tests/workflow/run/test_finished.py",
+    "tests/workflow/run/test_executors.py",
 )
 
 

@@ -52,12 +52,29 @@ def circles(graph: dict[str, set[str]]) -> list[list[str]]:
 
 def test_no_module_imports_itself_through_others():
     graph = import_graph()
-    assert {"workflow.pipeline", "workflow.tasks", "workflow.report", "sts_core.systems.sts.lqr"} <= set(graph)
-    assert "workflow.tasks" in graph["workflow.pipeline"]  # the graph sees imports at all
+    assert {"workflow.run.pipeline", "workflow.run.tasks", "workflow.report", "sts_core.systems.sts.lqr"} <= set(graph)
+    assert "workflow.run.tasks" in graph["workflow.run.pipeline"]  # the graph sees imports at all
     assert circles(graph) == []
 
 
 def test_a_circle_is_seen():
     graph = import_graph()
-    graph["workflow.tasks"] = graph["workflow.tasks"] | {"workflow.pipeline"}  # the circle this layout removed
-    assert any({"workflow.pipeline", "workflow.tasks"} <= set(c) for c in circles(graph))
+    graph["workflow.run.tasks"] = graph["workflow.run.tasks"] | {"workflow.run.pipeline"}  # the circle this layout removed
+    assert any({"workflow.run.pipeline", "workflow.run.tasks"} <= set(c) for c in circles(graph))
+
+
+def test_the_architecture_page_names_modules_that_exist():
+    """docs/architecture.md's table names each stage's modules: a module moved or renamed without the page fails."""
+    import re
+
+    text = (ROOT / "docs" / "architecture.md").read_text(encoding="utf-8")
+    named = set(re.findall(r"`((?:sts_core|storage|workflow)(?:\.\w+)+)", text))
+    assert {"workflow.run.pipeline", "workflow.report.summary", "storage.schema"} <= named
+    graph = import_graph()
+    missing = sorted(n for n in named if n not in graph)
+    assert missing == []
+    # every module of workflow's subpackages is on the page
+    for package in ("workflow.run", "workflow.report", "workflow.design"):
+        members = {m.rpartition(".")[2] for m in graph if m.startswith(package + ".")}
+        line = next(ln for ln in text.splitlines() if ln.strip().startswith(package.split(".")[1] + "/"))
+        assert {m for m in members if m not in line} == set(), package

@@ -12,7 +12,7 @@ from importlib import import_module
 
 _EXPORTS = {"analyse": "api", "compare_pool": "api", "open_results": "api", "run_record": "api", "as_config": "api",
             "RunConfig": "config", "ConfigError": "config", "report_from_store": "report",
-            "sensitivity": "importance", "tune": "api"}
+            "sensitivity": "run.importance", "tune": "api"}
 
 __all__ = sorted(_EXPORTS)
 

@@ -28,8 +28,8 @@ from sts_core.systems.sts.dynamics import _columns
 from sts_core.systems.sts.closed_forms import compiled_com_values
 
 from .config import RunConfig
-from .pipeline import systems
-from .tasks import simulate
+from .run.pipeline import systems
+from .run.tasks import simulate
 
 STEP = 1e-30  # complex step: no subtractive cancellation, so any tiny step is exact to round-off
 

@@ -17,8 +17,8 @@ from typing import Any, Callable
 import xarray as xr
 
 from .config import RunConfig
-from .executors import DaskExecutor, SerialExecutor, local_cluster
-from .pipeline import RunRecord, run_analysis
+from .run.executors import DaskExecutor, SerialExecutor, local_cluster
+from .run.pipeline import RunRecord, run_analysis
 
 
 def as_config(config: RunConfig | dict | str | Path | None) -> RunConfig:

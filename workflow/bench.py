@@ -145,7 +145,7 @@ def _one_chunk(config: RunConfig, n: int):
     """A callable integrating one chunk of ``n`` fixed samples with sensitivities on one thread."""
     from sts_core import integrate, latin_hypercube
 
-    from .tasks import limit_threads
+    from .run.tasks import limit_threads
 
     pr = config.problem
     P = latin_hypercube(pr.box, n, 5)
@@ -166,7 +166,7 @@ def user_runs(samples: int, validation_samples: int, workers: int | None, store_
     the machine check measured just before it: "first" with an empty numba cache (after ``pip install``
     alone: every kernel compiles in the run's workers); "after_compile", the first run after ``sts-reach
     compile`` (what ``make install`` ends with; its seconds in "compile_s"); "warm", the next run; "rerun",
-    the warm run again on its finished store and report (:mod:`workflow.finished`)."""
+    the warm run again on its finished store and report (:mod:`workflow.run.finished`)."""
     import subprocess
     import sys
 
@@ -242,9 +242,9 @@ def run_bench(samples: int = 500, workers: int | None = None, baseline_samples: 
     if pipeline:
         from distributed import Client
 
-        from .executors import DaskExecutor, local_cluster
-        from .pipeline import run_analysis
-        from .report import report_from_store
+        from .run.executors import DaskExecutor, local_cluster
+        from .run.pipeline import run_analysis
+        from .report.report import report_from_store
 
         n_workers = workers or os.cpu_count() or 1
         with tempfile.TemporaryDirectory(dir=store_dir) as tmp, \

@@ -127,11 +127,11 @@ def _handshake(address: str, timeout: float) -> None:
 
 
 def _executor(args):
-    """A local cluster sized to the machine (or --workers; :func:`~workflow.executors.local_cluster`), or
+    """A local cluster sized to the machine (or --workers; :func:`~workflow.run.executors.local_cluster`), or
     --scheduler ADDRESS."""
     from distributed import Client
 
-    from .executors import DaskExecutor, local_cluster
+    from .run.executors import DaskExecutor, local_cluster
 
     if args.scheduler:
         client = connect(args.scheduler)
@@ -145,9 +145,9 @@ def _executor(args):
 
 
 def _start_workers_early(args, drawing: bool) -> None:
-    """For a local cluster: its workers' imports begin now (:func:`~workflow.executors.start_worker_server`)."""
+    """For a local cluster: its workers' imports begin now (:func:`~workflow.run.executors.start_worker_server`)."""
     if not (args.serial or args.scheduler):
-        from .executors import start_worker_server
+        from .run.executors import start_worker_server
 
         start_worker_server(drawing=drawing)
 
@@ -155,14 +155,14 @@ def _start_workers_early(args, drawing: bool) -> None:
 def cmd_run(args) -> int:
     overrides = {"sampling.samples": args.samples, "sampling.validation_samples": args.validation_samples,
                  "problem.model": _model_path(args)}
-    from .finished import may_be_finished
+    from .run.finished import may_be_finished
 
     if not args.verify and may_be_finished(args.store, None if args.no_report else args.out) \
             and _answered_from_store(args, overrides):
         return verdict_status(args.store)
     _start_workers_early(args, drawing=not args.no_report)  # the report's figures are drawn on the workers
     from .config import ConfigError, RunConfig
-    from .pipeline import run_analysis
+    from .run.pipeline import run_analysis
 
     try:
         config = RunConfig.from_file(args.config, **overrides)
@@ -192,11 +192,11 @@ def cmd_run(args) -> int:
 
 
 def _answered_from_store(args, overrides: dict) -> bool:
-    """A finished store's rerun (:mod:`workflow.finished`): when the store holds every group this configuration
+    """A finished store's rerun (:mod:`workflow.run.finished`): when the store holds every group this configuration
     asks, undamaged, and --out its report as drawn for it, the run's record and lines come from the store, with no
     cluster, no reference and no drawing. Anything else (or anything unreadable) is the full run's to find."""
     from .config import RunConfig
-    from .finished import report_current, store_finished
+    from .run.finished import report_current, store_finished
 
     try:
         config = RunConfig.from_file(args.config, describe=False, **overrides)
@@ -204,7 +204,7 @@ def _answered_from_store(args, overrides: dict) -> bool:
             return False
         from storage.store import store_attrs
 
-        from .pipeline import sample_groups
+        from .run.pipeline import sample_groups
 
         bounds = store_attrs(Path(args.store) / "bounds")
     except Exception:  # noqa: BLE001 -- a probe that only reads: the full run meets the same and says what it is
@@ -222,7 +222,7 @@ def _answered_from_store(args, overrides: dict) -> bool:
 def verdict_status(store) -> int:
     """The run's verdicts on stderr, a line each, and its exit status: 6 a requirement violated, else 4 the bounds
     not confirmed, else 7 a requirement undecided, else 0."""
-    from .summary import refinement_verdict, requirements_verdict
+    from .report.summary import refinement_verdict, requirements_verdict
 
     confirmed, line = refinement_verdict(store)
     print(f"sts-reach: {line}", file=sys.stderr)
@@ -250,7 +250,7 @@ def _model_path(args) -> str | None:
 
 
 def _say(message: str) -> None:
-    from .executors import log_line
+    from .run.executors import log_line
 
     log_line(message)
 
@@ -261,7 +261,7 @@ def _on_cluster(args, work):
     from storage.lock import StoreLocked
     from storage.store import StoreError
 
-    from .executors import DaskExecutor
+    from .run.executors import DaskExecutor
 
     executor, client, cluster = _executor(args) if not args.serial else (_serial(), None, None)
     try:
@@ -277,7 +277,7 @@ def _on_cluster(args, work):
 
 
 def _serial():
-    from .executors import SerialExecutor
+    from .run.executors import SerialExecutor
 
     return SerialExecutor()
 
@@ -302,7 +302,7 @@ def cmd_status(args) -> int:
 def cmd_report(args) -> int:
     from storage.store import StoreError
 
-    from .report import report_from_store
+    from .report.report import report_from_store
 
     from .config import ConfigError
 
@@ -317,7 +317,7 @@ def cmd_report(args) -> int:
         print(f"sts-reach: {exc}", file=sys.stderr)
         return 3
     if getattr(args, "stamp", False):  # a run's report: the next run of the same finished store draws nothing
-        from .finished import stamp_report
+        from .run.finished import stamp_report
 
         stamp_report(args.config, args.store, args.out, files)
     print(f"report: {len(files)} files in {args.out}", file=sys.stderr)
@@ -326,7 +326,7 @@ def cmd_report(args) -> int:
 
 def cmd_compile(args) -> int:
     from .config import ConfigError, RunConfig
-    from .tasks import compile_kernels
+    from .run.tasks import compile_kernels
 
     start = time.perf_counter()
     try:

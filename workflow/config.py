@@ -283,7 +283,7 @@ class RunConfig:
     @property
     def run_key(self) -> str:
         """The whole configuration, its questions included (a model file by its source), with the sts-reach
-        version: what was answered and drawn for it is this run's (:mod:`workflow.finished`)."""
+        version: what was answered and drawn for it is this run's (:mod:`workflow.run.finished`)."""
         return hashlib.sha256(f"{package_version()}\n{self.to_json()}".encode()).hexdigest()[:16]
 
     def __getitem__(self, section: str) -> dict:

@@ -11,7 +11,7 @@ from storage.lock import RunLock
 from storage.schema import SCHEMA_VERSION
 from storage.store import Store, StoreError, store_attrs
 
-from .pipeline import derived_groups_wanted, sample_groups
+from .run.pipeline import derived_groups_wanted, sample_groups
 
 KINDS = {"sts-reach comparison": "comparison", "sts-reach tune": "search"}  # stores of designs
 
@@ -61,7 +61,7 @@ def _store_status(path: Path, attrs: dict, verify: bool) -> dict:
         out["groups"][group] = {"present": present and not bad, **({"damaged": bad} if bad else {})}
         complete &= not bad
     if out["groups"]["requirements"]["present"]:  # the questions last asked of the store, and their answers
-        from .summary import requirements_rows
+        from .report.summary import requirements_rows
 
         rows = requirements_rows(path)
         out["groups"]["requirements"]["verdicts"] = {r["name"]: r["verdict"] for r in rows}

@@ -158,8 +158,8 @@ def test_a_runs_groups_are_written_as_xarray_writes_them(tmp_path):
     """Every small group of a short run, reopened and written by both writers: the same files (a new xarray
     or Zarr that writes otherwise fails here, not in a user's store)."""
     from workflow.config import RunConfig
-    from workflow.executors import SerialExecutor
-    from workflow.pipeline import run_analysis
+    from workflow.run.executors import SerialExecutor
+    from workflow.run.pipeline import run_analysis
 
     config = RunConfig.from_dict({"motion": {"tf": 0.3}, "sampling": {"samples": 8, "chunk_size": 4,
                                   "validation_samples": 4, "corners": False},

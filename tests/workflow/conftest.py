@@ -35,7 +35,7 @@ CACHE_PROBE = """
 import json, numba
 from sts_core.sensitivity import _each_serial
 from workflow.config import RunConfig
-from workflow.tasks import limit_threads, simulate
+from workflow.run.tasks import limit_threads, simulate
 config = RunConfig.from_file(None)
 limit_threads(1)
 d = config.description

@@ -13,8 +13,8 @@ import xarray as xr
 from scipy.integrate import solve_ivp
 
 from workflow.config import ConfigError, Plugin, RunConfig, register_plugin
-from workflow.executors import SerialExecutor
-from workflow.pipeline import run_analysis
+from workflow.run.executors import SerialExecutor
+from workflow.run.pipeline import run_analysis
 
 from ..sts_core.test_modelling import MSD
 from .conftest import sts_reach

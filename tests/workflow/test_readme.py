@@ -5,8 +5,8 @@ import re
 from pathlib import Path
 
 from workflow.config import RunConfig
-from workflow.executors import SerialExecutor
-from workflow.pipeline import run_analysis
+from workflow.run.executors import SerialExecutor
+from workflow.run.pipeline import run_analysis
 
 REPO = Path(__file__).resolve().parents[2]
 README = REPO / "README.md"

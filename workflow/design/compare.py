@@ -36,9 +36,9 @@ from storage.lock import RunLock
 from storage.schema import SCHEMA_VERSION
 from storage.store import Store, StoreError, make_dataset, store_attrs, write_group
 
-from ..pipeline import RunRecord, derived_groups, integration_tasks, package_version
+from ..run.pipeline import RunRecord, derived_groups, integration_tasks, package_version
 from .pool import Design, Pool
-from ..tasks import run_chunk, trajectory_hull
+from ..run.tasks import run_chunk, trajectory_hull
 
 KIND = "sts-reach comparison"
 ROOT_GROUPS = ("bounds", "hull", "ranking")  # "bounds": the schema's "comparison" variables
@@ -121,9 +121,9 @@ def analyse_design(store_path: str, config_json: str, threads: int | None = 1) -
     its problem, its integrations, its derived groups; a search's designs are each one such task, so that
     the client does nothing per design. Returns its status ("analysed" or "failed"), the reason, the chunks
     computed per group and the seconds; never raises for the design's own failure."""
-    from ..executors import SerialExecutor
-    from ..pipeline import final_bounds, integration_failures, sample_groups
-    from ..tasks import limit_threads, load_config, run_chunk
+    from ..run.executors import SerialExecutor
+    from ..run.pipeline import final_bounds, integration_failures, sample_groups
+    from ..run.tasks import limit_threads, load_config, run_chunk
 
     limit_threads(threads)
     start = time.perf_counter()
@@ -158,7 +158,7 @@ def analyse_designs(pool: Pool, root: Path, executor, record: ComparisonRecord, 
     all of them as one batch, interleaved design by design, then their derived groups, several designs at
     once (``compare.parallel_designs``); each design's status, reason and work in ``record.designs``. The
     caller holds the root's lock."""
-    from ..pipeline import integration_failures, sample_groups
+    from ..run.pipeline import integration_failures, sample_groups
 
     start = time.perf_counter()
     stores: dict[str, Store] = {}
@@ -253,9 +253,9 @@ def _stacked(ds: xr.Dataset, kind: str) -> dict[str, np.ndarray]:
 def design_bounds(pool: Pool, stores: dict[str, Store], record: ComparisonRecord) -> dict[str, np.ndarray]:
     """Every design's final bounds and reference, {"x_lower": (C, T, n_x), ..., "x_hat": ...} in the pool's
     order; NaN for a design that failed (its reference still, when it has one). A design's
-    :func:`~workflow.pipeline.final_bounds` is read from the store unless ``record.finals`` has it (returned by
+    :func:`~workflow.run.pipeline.final_bounds` is read from the store unless ``record.finals`` has it (returned by
     the task that analysed it)."""
-    from ..pipeline import final_bounds
+    from ..run.pipeline import final_bounds
 
     shared = pool.shared
     sizes, T = shared.description.sizes, len(shared.description.t_eval)

@@ -15,8 +15,8 @@ import xarray as xr
 from storage.store import store_attrs
 
 from ..config import RunConfig
-from ..files import png_bytes, write_file
-from ..summary import claims_rows, to_jsonable
+from ..report.files import png_bytes, write_file
+from ..report.summary import claims_rows, to_jsonable
 
 DISAGREE_RANKS = 1  # designs whose two ranks differ by this much or more are discussed
 
@@ -259,7 +259,7 @@ def comparison_markdown(summary: dict[str, Any], description) -> str:
 
 def comparison_report(store: str | Path, out_dir: Path) -> list[Path]:
     """Write ``summary.md``, ``summary.json`` and the figures of a comparison store into ``out_dir``."""
-    from .. import figures as F
+    from ..report import figures as F
 
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)

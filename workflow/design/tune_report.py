@@ -17,8 +17,8 @@ from matplotlib.figure import Figure
 
 from sts_core import ranking
 
-from ..files import png_bytes, write_file
-from ..summary import to_jsonable
+from ..report.files import png_bytes, write_file
+from ..report.summary import to_jsonable
 from .compare_report import comparison_report, comparison_summary, design_config
 
 TCST = "authors TCST"  # the STS system's design to beat, when a search has it among its references
@@ -93,7 +93,7 @@ def _gain_difference(root: Path, key: str, tcst_key: str) -> dict[str, float]:
 def gain_figure(root: Path, keys: dict[str, str], description) -> Figure:
     """Every entry of K(t) of the given designs (name → design key), one panel per input, the axes scaled to
     the horizon before tf (at tf an LQR's gain is its terminal weight's R⁻¹BᵀS, often far larger)."""
-    from ..figures import DESIGN_COLOURS, _figure
+    from ..report.figures import DESIGN_COLOURS, _figure
 
     n_u = len(description.inputs)
     fig = _figure(12, 2.4 * n_u + 1.0, top=0.6, bottom=0.5, left=1.1, hspace=0.4)
@@ -120,7 +120,7 @@ def gain_figure(root: Path, keys: dict[str, str], description) -> Figure:
 def screen_figure(screen: xr.Dataset) -> Figure:
     """The screened designs in the plane of the first two metric groups' scores at the screen, the Pareto
     front joined, the references and the finalists marked."""
-    from ..figures import BLUE, RED, _figure
+    from ..report.figures import BLUE, RED, _figure
 
     fig = _figure(6.8, 5.2, left=0.9, bottom=0.7)
     ax = fig.subplots()

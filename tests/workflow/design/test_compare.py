@@ -16,7 +16,7 @@ import pytest
 import xarray as xr
 
 from workflow.design.compare import run_comparison
-from workflow.executors import SerialExecutor
+from workflow.run.executors import SerialExecutor
 from workflow.design.pool import PoolError, load_pool
 
 from ..conftest import sts_reach

@@ -18,7 +18,7 @@ import pytest
 import xarray as xr
 
 from workflow.design.tune import load_search, resolve_search, run_tune
-from workflow.executors import SerialExecutor
+from workflow.run.executors import SerialExecutor
 
 from ..conftest import sts_reach
 from .test_compare import RUN, THETA1_METRIC, assert_groups_equal, tree_digest

@@ -3,7 +3,7 @@
 sample chunks (integration with sensitivities) and validation chunks → the store → lazy sampled
 bounds (xarray on the dask-backed store) → distinct vertices → vertex simulations → Proposition 1
 for x, y and u → falsification starts → widened bounds → containment → the ``bounds`` and
-``falsified`` groups → the chunks' sums → the ``sensitivity`` group (:mod:`workflow.importance`).
+``falsified`` groups → the chunks' sums → the ``sensitivity`` group (:mod:`workflow.run.importance`).
 Re-running recomputes only what the store lacks; results are identical.
 """
 
@@ -29,7 +29,7 @@ from sts_core.validation import Witnesses
 from storage.lock import RunLock
 from storage.store import Store, make_dataset, tidy_leftovers
 
-from .config import RunConfig, package_version
+from ..config import RunConfig, package_version
 from .tasks import (check_chunk, falsification_start, packed_config, run_chunk, segment_sensitivity_bounds,
                     simulate_vertices, systems, warm_up_run)
 
@@ -198,7 +198,7 @@ def sampled_sensitivity_bounds(config: RunConfig, store: Store, executor, edges:
                                ) -> tuple[list[dict], int]:
     """Sampled bounds of S^x, S^y and S^u (`eq:SamplingApproach`) over the first N samples of P_b for
     every N in ``edges`` (default: all of them). The whole chunks of each nested set combine the bounds
-    their integration tasks stored (:func:`~workflow.tasks.chunk_summaries`), BOUNDS_WINDOW chunks at a
+    their integration tasks stored (:func:`~workflow.run.tasks.chunk_summaries`), BOUNDS_WINDOW chunks at a
     time, so memory does not grow with the number of samples; a part of a chunk (an N that is not a
     multiple of the chunk size) is reduced from its stored sensitivities on the cluster. Min and max
     are exact: any grouping gives the same bits."""
@@ -313,7 +313,7 @@ def run_analysis(config: RunConfig, store_path: str | Path, executor, log=print,
 
 def integration_tasks(config: RunConfig, store: Store, record: RunRecord, log, verify: bool = False
                       ) -> Iterator[tuple]:
-    """The sample-chunk tasks (:func:`~workflow.tasks.run_chunk`) that the store lacks, each group's as soon
+    """The sample-chunk tasks (:func:`~workflow.run.tasks.run_chunk`) that the store lacks, each group's as soon
     as its template exists (:func:`prepare_store`): an executor that submits as it iterates starts the
     simulation groups' tasks while P_b's template is made (~1 s of the client's, before any task ran)."""
     start = time.perf_counter()

@@ -9,7 +9,7 @@ import xarray as xr
 from sts_core import integrate, latin_hypercube
 from workflow.config import RunConfig
 
-from .conftest import sts_reach
+from ..conftest import sts_reach
 
 
 def _open(store, group):

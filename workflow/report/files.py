@@ -8,7 +8,7 @@ import os
 from pathlib import Path
 from typing import TYPE_CHECKING
 
-if TYPE_CHECKING:  # the run's fast answer (workflow.finished) writes a file and draws nothing: no matplotlib
+if TYPE_CHECKING:  # the run's fast answer (workflow.run.finished) writes a file and draws nothing: no matplotlib
     from matplotlib.figure import Figure
 
 DPI = 110

@@ -5,11 +5,11 @@ import numpy as np
 import pytest
 import xarray as xr
 
-import workflow.tasks as tasks
+import workflow.run.tasks as tasks
 from sts_core import Status
 from workflow.config import RunConfig
-from workflow.executors import SerialExecutor
-from workflow.pipeline import run_analysis
+from workflow.run.executors import SerialExecutor
+from workflow.run.pipeline import run_analysis
 
 
 def test_failed_sample_is_recorded_and_excluded(tmp_path, monkeypatch):
@@ -53,7 +53,7 @@ def test_nested_sampled_bounds_from_stored_chunk_bounds_equal_those_of_the_store
     and max over the stored S^x, S^y and S^u of its successful samples, bit for bit. One failed sample
     in the first chunk, and a last chunk in which every sample failed (its stored bounds are NaN)."""
     from sts_core import latin_hypercube
-    from workflow.pipeline import open_store, sampled_sensitivity_bounds
+    from workflow.run.pipeline import open_store, sampled_sensitivity_bounds
 
     config = RunConfig.from_dict({"sampling": {"samples": 130, "chunk_size": 40, "validation_samples": 0,
                                                "corners": False}, "falsification": {"enabled": False}})

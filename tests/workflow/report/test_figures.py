@@ -11,8 +11,8 @@ from matplotlib.figure import Figure
 from matplotlib.patches import Rectangle
 
 from sts_core.systems.sts import plugin as sts
-from workflow import figures as F
-from workflow import summary as S
+from workflow.report import figures as F
+from workflow.report import summary as S
 from workflow.api import analyse, as_config, open_results
 from workflow.report import report_from_store
 

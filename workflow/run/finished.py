@@ -16,7 +16,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING
 
 if TYPE_CHECKING:
-    from .config import RunConfig
+    from ..config import RunConfig
 
 # Imported by the command line before anything else (:func:`may_be_finished`), so the store's and the pipeline's
 # modules (xarray, zarr, dask, SciPy) are imported where they are used: a new run starts its workers first.
@@ -86,7 +86,7 @@ def report_current(config: RunConfig, store_path: str | Path, out: str | Path) -
 
 def stamp_report(config: RunConfig, store_path: str | Path, out: str | Path, files: list[Path]) -> None:
     """Record in ``out`` what its report was drawn from (:func:`report_current`), replacing any stamp at once."""
-    from .files import write_file
+    from ..report.files import write_file
 
     out = Path(out)
     stamp = {"store": str(Path(store_path).resolve()), "run_key": config.run_key, "groups": group_stamp(store_path),

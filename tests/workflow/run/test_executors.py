@@ -7,7 +7,7 @@ from pathlib import Path
 
 import numpy as np
 
-from workflow.executors import DaskExecutor, SerialExecutor
+from workflow.run.executors import DaskExecutor, SerialExecutor
 
 
 def _mark(folder: str) -> None:
@@ -41,7 +41,7 @@ def test_serial_warm_up_calls_nothing(tmp_path):
 def test_a_workers_warm_up_keeps_the_configuration_the_client_sent(monkeypatch):
     """warm_up_run with the client's configuration pickled whole: the worker's tasks then load that one,
     closed loop included, without building it again; one sent for another configuration is not used."""
-    from workflow import tasks
+    from workflow.run import tasks
     from workflow.config import RunConfig
 
     config = RunConfig.from_dict({"sampling": {"samples": 7}})
@@ -68,7 +68,7 @@ def test_a_workers_warm_up_keeps_the_configuration_the_client_sent(monkeypatch):
 def _worker_state() -> tuple[bool, int, str | None]:
     import sys
 
-    return "workflow.tasks" in sys.modules, os.getppid(), os.environ.get("OMP_NUM_THREADS")
+    return "workflow.run.tasks" in sys.modules, os.getppid(), os.environ.get("OMP_NUM_THREADS")
 
 
 def test_local_cluster_workers_are_forked_from_one_process_that_imported_the_task_module():
@@ -76,7 +76,7 @@ def test_local_cluster_workers_are_forked_from_one_process_that_imported_the_tas
     (the fork server); its environment is a spawned worker's (one BLAS thread)."""
     from distributed import Client
 
-    from workflow.executors import local_cluster, start_worker_server
+    from workflow.run.executors import local_cluster, start_worker_server
 
     assert start_worker_server()  # Linux has multiprocessing's forkserver
     with local_cluster(2) as cluster, Client(cluster) as client:
@@ -93,7 +93,7 @@ def test_a_forked_worker_that_dies_is_replaced_and_the_cluster_goes_on():
 
     from distributed import Client
 
-    from workflow.executors import local_cluster
+    from workflow.run.executors import local_cluster
 
     with local_cluster(1) as cluster, Client(cluster) as client:
         (pid,) = client.run(os.getpid).values()
@@ -114,10 +114,10 @@ def test_a_forked_worker_that_dies_is_replaced_and_the_cluster_goes_on():
 _SHARE_PROBE = """
 import json, sys
 from workflow.config import RunConfig
-from workflow.tasks import compile_shared
+from workflow.run.tasks import compile_shared
 config = RunConfig.from_file(None)
 ran = compile_shared(config, int(sys.argv[1]), 2)
-from workflow.tasks import simulate
+from workflow.run.tasks import simulate
 d = config.description
 simulate(config, d.box.nominal[None], False, d.t_eval[:3])
 from sts_core.sensitivity import _each_serial
@@ -162,7 +162,7 @@ def test_a_log_line_is_one_write_so_that_threads_do_not_split_it(monkeypatch):
     import io
     import sys
 
-    from workflow.executors import log_line
+    from workflow.run.executors import log_line
 
     class Recorder(io.StringIO):
         def __init__(self):

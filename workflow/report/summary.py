@@ -8,7 +8,7 @@ here re-derives what ``sts_core`` computes.
 - the compensation d of Proposition 1: :func:`sts_core.overapprox.vertex_parameters` (:func:`compensation`);
 - trust, convergence and the sound bound: arranged from the records the pipeline stored.
 
-:class:`ReportData` is what the figures (:mod:`workflow.figures`) draw; :func:`report_data` gathers
+:class:`ReportData` is what the figures (:mod:`workflow.report.figures`) draw; :func:`report_data` gathers
 it from a mapping of groups or from :func:`workflow.api.open_results`'s DataTree.
 """
 

@@ -1,5 +1,5 @@
 """Imported, last of its preload, by the process that the local cluster's workers are forked from
-(:func:`workflow.executors.start_worker_server`), and by nothing else.
+(:func:`workflow.run.executors.start_worker_server`), and by nothing else.
 
 That process holds nothing to release, so when its parent ends it ends at once, instead of tearing
 down an interpreter with every preloaded module (0.8 s of CPU after each run, during which a pipe on

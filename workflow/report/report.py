@@ -1,6 +1,6 @@
 """Writing the report: the figures as PNG, and
-``summary.json`` + ``summary.md``. The numbers come from :mod:`workflow.summary` (the engine's
-containment, claims and Proposition 1's d), the figures from :mod:`workflow.figures`; this module
+``summary.json`` + ``summary.md``. The numbers come from :mod:`workflow.report.summary` (the engine's
+containment, claims and Proposition 1's d), the figures from :mod:`workflow.report.figures`; this module
 only saves and writes.
 
 :func:`report_from_store` reads a finished store; :func:`write_report` takes its groups as xarray
@@ -103,7 +103,7 @@ class _Drawing:
         if self.executor is None or (waiting is not None and waiting([h for _, h in self.pending])):
             write_file(path, png_bytes(fig))  # here: no executor, or every worker has a figure queued
         else:
-            from .tasks import render_png
+            from ..run.tasks import render_png
 
             # pickled here, before this thread touches the figure again (dask would pickle it in its own thread)
             self.pending.append((path, self.executor.submit(render_png, pickle.dumps(fig), DPI)))
@@ -114,7 +114,7 @@ class _Drawing:
         executor; its inputs then travel instead of the figures) or here."""
         if self.executor is None:
             return [self.save(fig, out_dir / name) for name, fig in build(*args).items()]
-        from .tasks import render_built
+        from ..run.tasks import render_built
 
         handle = self.executor.submit(render_built, build, args, DPI)
         self.pending.append((out_dir, handle))
@@ -379,7 +379,7 @@ def _drivers(params: list[dict]) -> str:
 
 
 def sensitivity_markdown(sec: Mapping[str, Any], comps: Mapping[str, Components]) -> str:
-    """The report's section on which parameter matters (:func:`workflow.importance.summary`)."""
+    """The report's section on which parameter matters (:func:`workflow.run.importance.summary`)."""
     L = ["", "## Which parameter matters, and when", "",
          f"Global sensitivity analysis of the exact sensitivities of P_b (N = {sec['n_samples']}; the store's "
          "`sensitivity` group). For p_j uniform on [a_j, b_j]: its total Sobol index in v(t) is at most "
@@ -466,19 +466,19 @@ def write_report(groups: dict[str, xr.Dataset], out_dir: Path, *, claims: list[d
     ``groups``: group name → xarray Dataset as stored ("reference", "bounds", "validation"; optionally
     "falsified", "corners"). ``description``: the problem (default: the STS system's labels and
     claims). ``claims``: rows {claim, paper, ours, holds} (else the description's claims on the final
-    bounds, :func:`workflow.summary.claims_rows`). ``containment``: {"x"|"y"|"u": Containment.to_dict()}
-    (else :func:`workflow.summary.containment_section` of the validation group, with ``tolerance``
+    bounds, :func:`workflow.report.summary.claims_rows`). ``containment``: {"x"|"y"|"u": Containment.to_dict()}
+    (else :func:`workflow.report.summary.containment_section` of the validation group, with ``tolerance``
     {rtol, atol}). ``falsification``: a ``Falsification`` or a dict (see
-    :func:`workflow.summary.falsification_rounds`); without it ``falsification.png`` is skipped (said
+    :func:`workflow.report.summary.falsification_rounds`); without it ``falsification.png`` is skipped (said
     in the summary). ``timings``: stage → seconds. ``max_drawn``: validation trajectories drawn per
     time-series panel (those leaving the bounds always first). ``dzeta_window``: (t0, t1) in s, or
     "auto". ``validation_counts``: (samples, failed) of the whole validation set when
     ``groups["validation"]`` holds only a subset of it for the figures (then ``containment`` must be
     given, computed over the whole set). ``trust``, ``convergence``, ``guaranteed``, ``harder``: the
-    store's sections (:mod:`workflow.summary`), written to both summaries (``harder`` may be a function
+    store's sections (:mod:`workflow.report.summary`), written to both summaries (``harder`` may be a function
     that returns it, called once the figures are drawing); ``extra``: further
     summary.json keys. ``sensitivity``: the store's ``sensitivity`` group (its figures and section).
-    ``executor`` (:mod:`workflow.executors`): draw the PNGs as its tasks. ``drawing`` and ``sent``: the
+    ``executor`` (:mod:`workflow.run.executors`): draw the PNGs as its tasks. ``drawing`` and ``sent``: the
     caller's drawing and the sensitivity figures it has sent already (:func:`report_from_store`).
     """
     t_start = _time.perf_counter()
@@ -601,7 +601,7 @@ def write_report(groups: dict[str, xr.Dataset], out_dir: Path, *, claims: list[d
         summary["trust"] = trust
     summary.update({"convergence": convergence, "guaranteed": guaranteed})
     if sensitivity is not None:
-        from .importance import summary as sensitivity_summary
+        from ..run.importance import summary as sensitivity_summary
 
         decided = [{"claim": f"requirement {r['name']!r} ({r['verdict']})", "symbol": r["symbol"],
                     "component": r["signal"].split(".")[-1], "t": r["time"]} for r in req_rows if r.get("symbol")]
@@ -645,9 +645,9 @@ def report_from_store(store_path: str | Path, out_dir: Path, max_figure_samples:
                          "make the report when it has finished (`sts-reach status` shows how far it is)")
     kind = store_attrs(path).get("kind")
     if kind in ("sts-reach comparison", "sts-reach tune"):  # a store of designs
-        from .design.compare_report import comparison_report
-        from .design.tune_report import tune_report
-        from .status import KINDS
+        from ..design.compare_report import comparison_report
+        from ..design.tune_report import tune_report
+        from ..status import KINDS
 
         last, command = ("ranking", "sts-reach compare") if kind == "sts-reach comparison" else ("screen", kind)
         if not (path / last / "zarr.json").exists():
@@ -660,13 +660,13 @@ def report_from_store(store_path: str | Path, out_dir: Path, max_figure_samples:
     if "bounds" not in lazy:
         raise FileNotFoundError(f"{path}: the analysis has not finished (no bounds group); run `sts-reach run`")
     if executor is not None:
-        from .tasks import warm_up_drawing
+        from ..run.tasks import warm_up_drawing
 
         executor.warm_up(warm_up_drawing, DPI)
     groups = {g: lazy[g].load() for g in ("reference", "bounds", "falsified") if g in lazy}
     bounds = groups["bounds"]
     final_name = S.final_name(groups)
-    from .config import RunConfig
+    from ..config import RunConfig
 
     attrs = store_attrs(path)
     if config is None or config.hash != attrs["config_hash"]:
@@ -683,7 +683,7 @@ def report_from_store(store_path: str | Path, out_dir: Path, max_figure_samples:
     validation_counts = None
     corners = None
     if "corners" in lazy:  # the largest check (2^n_p corners), on a worker while this process goes on
-        from .tasks import group_containment
+        from ..run.tasks import group_containment
 
         args = (str(path), "corners", targets, tol["rtol"], tol["atol"])
         corners = executor.submit(group_containment, *args) if executor is not None else group_containment(*args)

@@ -1,5 +1,5 @@
 """The report's figures: one public function per figure. Each takes the data computed once
-(:class:`workflow.summary.ReportData`, or the groups / DataTree of a store, gathered on the way),
+(:class:`workflow.report.summary.ReportData`, or the groups / DataTree of a store, gathered on the way),
 draws onto the axes the caller gives (else onto a new :class:`~matplotlib.figure.Figure`) and
 returns the Figure; nothing is saved here (:mod:`workflow.report` saves). Matplotlib is used through
 ``Figure`` only: Agg canvas, no pyplot, no global state. Labels and display units come from the
@@ -279,7 +279,7 @@ def com_boxes_figure(data: Any, components: Components, pair: tuple[int | str, i
 def falsification_figure(rounds: list[dict[str, Any]], *, ax: Sequence[Axes] | None = None, fig: Figure | None = None,
                          paper: bool = False) -> Figure:
     """Time spent per time step and the cost J_F(t) per round (``rounds`` from
-    :func:`workflow.summary.falsification_rounds`); ``ax``: two axes (time, cost). ``paper``: name the
+    :func:`workflow.report.summary.falsification_rounds`); ``ax``: two axes (time, cost). ``paper``: name the
     paper's figure and its remark in the titles."""
     axes = _given_axes(ax, 2, "the falsification figure")
     own = axes is None
@@ -335,8 +335,8 @@ def dzeta_effect_figure(data: Any, components: Components, parameters: Component
                         paper: bool = False) -> Figure:
     """The bounds of one output in a time ``window`` with a marker at every sampled time, the
     validation trajectories and the nominal; below (when ``compensation``, from
-    :func:`workflow.summary.compensation`, is given) the compensation term Σ_j dⁱ_j(π̲ⁱ_j − π̄ⁱ_j) with
-    the ``switches`` of dⁱ (:func:`workflow.summary.d_switches`) dotted and labelled by parameter.
+    :func:`workflow.report.summary.compensation`, is given) the compensation term Σ_j dⁱ_j(π̲ⁱ_j − π̄ⁱ_j) with
+    the ``switches`` of dⁱ (:func:`workflow.report.summary.d_switches`) dotted and labelled by parameter.
     ``ax``: one axis (the bounds) or two (bounds, compensation)."""
     d = report_data(data)
     comp = _index(components, output)
@@ -437,7 +437,7 @@ def dzeta_effect_figure(data: Any, components: Components, parameters: Component
 def convergence_figure(summary: Mapping[str, Any], *, ax: Sequence[Axes] | None = None,
                        fig: Figure | None = None) -> Figure:
     """Width of the over-approximation and corner violation rate against N (``summary`` from
-    :func:`workflow.summary.convergence_summary`); ``ax``: two axes."""
+    :func:`workflow.report.summary.convergence_summary`); ``ax``: two axes."""
     axes = _given_axes(ax, 2, "the convergence figure")
     own = axes is None
     if own:

@@ -15,8 +15,8 @@ from scipy.integrate import solve_ivp
 from workflow.api import analyse
 from workflow.config import register_plugin
 
-from .conftest import sts_reach
-from .conformance import AFFINE, C, D, E, K, NOMINAL, AffineClosedLoop, affine_exact_hull
+from ..conftest import sts_reach
+from ..conformance import AFFINE, C, D, E, K, NOMINAL, AffineClosedLoop, affine_exact_hull
 
 SMALL = {"sampling": {"samples": 24, "chunk_size": 8, "validation_samples": 32, "simulation_chunk_size": 16},
          "falsification": {"starts": 2, "max_calls": 3, "max_iterations": 2}}

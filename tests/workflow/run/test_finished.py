@@ -1,4 +1,4 @@
-"""A finished store's rerun (workflow.finished, issue 37): no cluster, nothing computed or drawn, the same answer;
+"""A finished store's rerun (workflow.run.finished, issue 37): no cluster, nothing computed or drawn, the same answer;
 and every reason to do more (a report file gone, a chunk gone, other requirements, --verify) still does it."""
 
 from __future__ import annotations
@@ -9,7 +9,7 @@ from pathlib import Path
 import pytest
 import zarr
 
-from .conftest import TINY, sts_reach
+from ..conftest import TINY, sts_reach
 
 
 def _mtimes(folder: Path) -> dict[str, int]:

@@ -12,11 +12,11 @@ import xarray as xr
 
 from workflow import sensitivity
 from workflow.config import RunConfig
-from workflow.executors import SerialExecutor
-from workflow.pipeline import run_analysis
+from workflow.run.executors import SerialExecutor
+from workflow.run.pipeline import run_analysis
 
-from ..conftest import shared_once
-from .conftest import sts_reach
+from ...conftest import shared_once
+from ..conftest import sts_reach
 
 SYSTEMS = (("x", "state"), ("y", "output"), ("u", "input"))
 
@@ -71,7 +71,7 @@ def test_dgsm_bound_lies_above_a_monte_carlo_estimate_of_the_total_sobol_index(d
     interval, Fisher's z: near 0 it is biased up by about 1/N)."""
     from scipy.stats import sobol_indices, uniform
 
-    from workflow.tasks import simulate
+    from workflow.run.tasks import simulate
 
     store, _, _ = default_run
     config = RunConfig.from_dict(None)
@@ -183,7 +183,7 @@ def test_the_reduction_reads_the_chunks_sums_a_window_at_a_time_and_no_sensitivi
     """On a store of 20 chunks with a window of 3: no read of x or S_x, no read of more than 3 chunks' sums
     or samples at once, and the same bits as the default window (the sums are added in chunk order)."""
     from storage.store import Store
-    from workflow import importance
+    from workflow.run import importance
 
     config = RunConfig.from_dict({"motion": {"tf": 0.2}, "sampling": {"samples": 40, "chunk_size": 2,
                                                                      "validation_samples": 0, "corners": False},
@@ -246,7 +246,7 @@ def test_the_readme_states_the_default_runs_numbers(default_run):
     """The sensitivity paragraph of docs/results.md, number by number, from the default run's group."""
     from pathlib import Path
 
-    readme = (Path(__file__).resolve().parents[2] / "docs" / "results.md").read_text(encoding="utf-8")
+    readme = (Path(__file__).resolve().parents[3] / "docs" / "results.md").read_text(encoding="utf-8")
     store, _, _ = default_run
     gsa = sensitivity(store)
     tf = gsa.isel(time=-1)

@@ -57,7 +57,7 @@ class SerialExecutor:
 
 # what a worker of a run imports (measured: the modules new in a worker after a default run), and what
 # it imports to draw the report's figures (a pickled Figure, drawn by Agg into a PNG)
-WORKER_MODULES = ("workflow.tasks", "workflow.pipeline", "workflow.summary", "scipy.interpolate")
+WORKER_MODULES = ("workflow.run.tasks", "workflow.run.pipeline", "workflow.report.summary", "scipy.interpolate")
 DRAWING_MODULES = ("matplotlib.figure", "matplotlib.backends.backend_agg", "PIL.PngImagePlugin")
 
 
@@ -76,7 +76,7 @@ def start_worker_server(drawing: bool = False) -> bool:
     if "forkserver" not in multiprocessing.get_all_start_methods():
         return False
     multiprocessing.forkserver.set_forkserver_preload(
-        ["distributed", *WORKER_MODULES] + (list(DRAWING_MODULES) if drawing else []) + ["workflow.fork_server"])
+        ["distributed", *WORKER_MODULES] + (list(DRAWING_MODULES) if drawing else []) + ["workflow.run.fork_server"])
     # the environment a nanny gives the workers it spawns (one BLAS thread, a common hash seed), in place
     # before the server's imports, which the forked workers inherit
     environ = {"PYTHONHASHSEED": "6640",  # distributed's seed, unless the user set one

@@ -31,7 +31,7 @@ from sts_core.requirements import Requirement, bounds_margin, robustness, tolera
 from sts_core.validation import witnesses
 from storage.store import Store, make_dataset, open_group
 
-from .config import RunConfig
+from ..config import RunConfig
 from .tasks import chunk_values, reference_values, requirement_chunk, requirement_search, trajectory_values
 
 GROUP = "requirements"

@@ -1,7 +1,7 @@
 """Which parameter matters, and when: the store's ``sensitivity`` group.
 
 It is reduced from the sums each chunk of P_b stores with its sensitivities
-(:func:`workflow.tasks.chunk_summaries`), ``BOUNDS_WINDOW`` chunks at a time and added in chunk order,
+(:func:`workflow.run.tasks.chunk_summaries`), ``BOUNDS_WINDOW`` chunks at a time and added in chunk order,
 so that it reads kilobytes per chunk, never a sensitivity, and gives the same bits however the run went;
 the formulas are :mod:`sts_core.global_sensitivity`'s. :func:`dominant` and :func:`claim_drivers` read
 the group for the report.
@@ -21,7 +21,7 @@ from sts_core import global_sensitivity as gs
 from sts_core.description import SYMBOLS, ProblemDescription
 from storage.store import Store, make_dataset, open_group
 
-from .config import RunConfig
+from ..config import RunConfig
 
 BOUNDS_WINDOW = 16  # chunks of stored sums read at a time (1 MB a chunk for the STS model)
 

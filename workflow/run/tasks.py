@@ -20,7 +20,7 @@ from sts_core.bounds import sampled_bounds
 from sts_core.description import SYMBOLS
 from storage.store import Store
 
-from .config import RunConfig
+from ..config import RunConfig
 
 
 _RECEIVED: dict[str, RunConfig] = {}  # configurations the client sent whole (warm_up_run), until first loaded
@@ -377,17 +377,17 @@ def trajectory_hull(store_path: str, config_json: str, threads: int | None = 1) 
 
 def group_containment(store_path: str, group: str, bounds: dict, rtol: float, atol: float,
                       threads: int | None = None) -> dict:
-    """:func:`workflow.summary.containment_of` of a stored group (the report's, as a task)."""
+    """:func:`workflow.report.summary.containment_of` of a stored group (the report's, as a task)."""
     from storage.store import open_group
 
-    from .summary import containment_of
+    from ..report.summary import containment_of
 
     return containment_of(open_group(store_path, group), bounds, rtol=rtol, atol=atol)
 
 
 def render_built(build, args: tuple, dpi: int, threads: int | None = None) -> dict[str, bytes]:
     """The figures ``build(*args)`` returns (file name → Figure) drawn as PNG bytes: figures built on a worker
-    from their data (the report's :class:`~workflow.report._SensitivityFigures`)."""
+    from their data (the report's :class:`~workflow.report.report._SensitivityFigures`)."""
     import io
 
     from matplotlib.backends.backend_agg import FigureCanvasAgg

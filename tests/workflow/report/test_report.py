@@ -242,7 +242,7 @@ def test_figures_drawn_on_dask_workers_are_the_ones_drawn_here(tmp_path):
     the same files, byte for byte, as drawn in this process; the summary is the same but for its timing."""
     from distributed import Client, LocalCluster
 
-    from workflow.executors import DaskExecutor
+    from workflow.run.executors import DaskExecutor
 
     here, there = tmp_path / "here", tmp_path / "there"
     write_report(_groups(), here, falsification=_falsification_object(), max_drawn=5)

@@ -10,7 +10,7 @@ import xarray as xr
 
 from sts_core.refinement import holdout_bound
 
-from .conftest import sts_reach
+from ..conftest import sts_reach
 
 TRUST = """
 [motion]
@@ -278,11 +278,11 @@ def leaky(tmp_path_factory):
     """The STS model from 2 samples of P_b (bounds that 200 i.i.d. trajectories leave) with one validation
     sample failed as a collapsing step would: the holdout set leaves, feeds the loop, and the record's k
     and ε can be checked against a count made here."""
-    import workflow.tasks as tasks
+    import workflow.run.tasks as tasks
     from sts_core import Status, uniform_samples
     from workflow.config import RunConfig
-    from workflow.executors import SerialExecutor
-    from workflow.pipeline import run_analysis
+    from workflow.run.executors import SerialExecutor
+    from workflow.run.pipeline import run_analysis
 
     folder = tmp_path_factory.mktemp("leaky")
     config = RunConfig.from_dict(LEAKY)
@@ -358,7 +358,7 @@ def test_when_the_holdout_set_feeds_the_loop_the_final_bounds_contain_the_judged
 def test_every_point_the_refinement_added_lies_inside_the_final_bounds(leaky):
     """The refinement's points (p_evidence: witness segments and search points) simulated again here: none
     leaves the final over-approximation (the loop re-checks them every round)."""
-    from workflow.tasks import simulate
+    from workflow.run.tasks import simulate
 
     config, store = leaky
     final = _open(store, "falsified")
@@ -401,7 +401,7 @@ def test_the_widened_bounds_are_those_of_the_evidence_and_the_evidence_lies_insi
     measured 2e-5, the integrator's step sizes follow the batch), and every one of their trajectories
     lies inside the final over-approximation."""
     from workflow.config import RunConfig
-    from workflow.tasks import simulate
+    from workflow.run.tasks import simulate
 
     d_dir, _ = trusted
     store = d_dir / "a.zarr"
@@ -432,8 +432,8 @@ def test_on_a_toy_that_must_widen_the_final_bounds_stay_near_its_exact_reachable
     left the bounds of a round here."""
     from sts_core.grid import grid_hull
     from workflow.config import RunConfig
-    from workflow.executors import SerialExecutor
-    from workflow.pipeline import run_analysis
+    from workflow.run.executors import SerialExecutor
+    from workflow.run.pipeline import run_analysis
 
     config = RunConfig.from_dict({"problem": {"system": "pendulum"},
                                   "sampling": {"samples": 3, "chunk_size": 3, "validation_samples": 30,
@@ -452,7 +452,7 @@ def test_on_a_toy_that_must_widen_the_final_bounds_stay_near_its_exact_reachable
     assert len(_leaving(_values(_open(tmp_path / "p.zarr", "corners")), *sampled)) > 0  # the sampled ones miss
     ratio = np.nanmedian(((final[1] - final[0]) / np.where(up - lo > 0, up - lo, np.nan))[1:], axis=0)
     assert np.all(ratio <= 1.25), ratio
-    from workflow.tasks import simulate
+    from workflow.run.tasks import simulate
 
     P = _open(tmp_path / "p.zarr", "falsified")["p_evidence"].values  # the refinement's own points, simulated again
     sol = simulate(config, P, sensitivities=False)
