@@ -1,7 +1,8 @@
 """What a model file declares: its names and units, the parameter box, x0 (numbers, or a function of the
 parameters: an uncertain initial state), the time grid, tabulated signals, its design variables (a
 controller's constants, ``design``), its requirements, and its functions: ``control`` (or, for the paper's
-LQR designed by the tool, ``nominal_input`` and ``lqr``), ``dynamics`` and ``output``; each mistake a
+LQR designed by the tool, ``nominal_input`` and ``lqr``), ``dynamics`` and ``output``, and the motion it tracks
+(``reference``, drawn in the report); each mistake a
 :class:`ModelError` naming the key."""
 
 from __future__ import annotations
@@ -96,6 +97,7 @@ class Declarations:
     nominal_input: Callable | None = None
     lqr: Mapping[str, np.ndarray] | None = None
     computed: tuple[Signal, ...] = ()
+    reference: Callable | None = None
 
     @property
     def all_signals(self) -> tuple[Signal, ...]:
@@ -124,7 +126,8 @@ class Declarations:
 
 
 REQUIRED = ("states", "parameters", "inputs", "outputs", "x0", "time", "dynamics", "output")
-OPTIONAL = ("control", "nominal_input", "lqr", "design", "title", "long_names", "display", "signals", "requirements")
+OPTIONAL = ("control", "nominal_input", "lqr", "design", "title", "long_names", "display", "signals", "requirements",
+            "reference")
 
 
 def _names(value: Any, key: str) -> dict[str, str]:
@@ -327,7 +330,7 @@ def declarations(namespace: Mapping[str, Any], name: str = "model", overrides: M
         missing = "control" if not has_lqr else ("lqr" if "lqr" not in namespace else "nominal_input")
         raise ModelError(f"{missing}: missing (a model file gives control(t, x, p, m), or nominal_input(t, m) and "
                          "lqr = {\"Q\": ..., \"R\": ..., \"S\": ...} for the LQR designed by sts-reach)")
-    for fn in ("control", "nominal_input", "dynamics", "output"):
+    for fn in ("control", "nominal_input", "dynamics", "output", "reference"):
         if fn in namespace and not callable(namespace[fn]):
             raise ModelError(f"{fn}: must be a function, got {namespace[fn]!r}")
     states, inputs, outputs = (_names(namespace[k], k) for k in ("states", "inputs", "outputs"))
@@ -386,4 +389,5 @@ def declarations(namespace: Mapping[str, Any], name: str = "model", overrides: M
         box=box, x0=x0_values, t_eval=t_eval, signals=_signals(namespace.get("signals"), t_eval),
         control=namespace.get("control"), dynamics=namespace["dynamics"], output=namespace["output"],
         requirements=tuple(dict(r) for r in requirements), x0_function=x0_function, design=design,
-        design_values=values, nominal_input=namespace.get("nominal_input"), lqr=lqr)
+        design_values=values, nominal_input=namespace.get("nominal_input"), lqr=lqr,
+        reference=namespace.get("reference"))

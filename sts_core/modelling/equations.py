@@ -17,7 +17,7 @@ from __future__ import annotations
 import hashlib
 import inspect
 import json
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from types import SimpleNamespace
 from typing import Any, Callable, Mapping, Sequence
 
@@ -88,6 +88,7 @@ class Equations:
     zeta: sp.Matrix
     x0: sp.Matrix
     solves: tuple[Solve, ...] = ()
+    reference: Mapping[str, sp.Expr] = field(default_factory=dict)  # name -> expression of t and s (drawn only)
 
     @property
     def arguments(self) -> tuple[sp.Symbol, ...]:
@@ -103,10 +104,12 @@ class Equations:
         return jacobian_program(self.arguments, self.solves, exprs, wrt, values)
 
     def _equations(self, x0: bool = True) -> list[str]:
-        """The equations as text; x0 when it is a function of the parameters (numbers are declarations)."""
+        """The equations as text; x0 when it is a function of the parameters (numbers are declarations), and
+        the reference when the model gives one (both with ``x0``: the kernels' code reads neither)."""
         initial = [sp.srepr(self.x0)] if x0 and self.declarations.x0_function is not None else []
+        reference = [sp.srepr(sorted(self.reference.items()))] if x0 and self.reference else []
         return ([sp.srepr(m) for m in (self.u, self.phi, self.zeta)] + initial
-                + [sp.srepr((s.q, s.A, s.b)) for s in self.solves])
+                + [sp.srepr((s.q, s.A, s.b)) for s in self.solves] + reference)
 
     @property
     def identity(self) -> str:
@@ -230,6 +233,23 @@ def initial_state(decl: Declarations, p: tuple[sp.Symbol, ...]) -> sp.Matrix:
     return _matrix(values, decl.states.names, "x0", "state", set(p))
 
 
+def reference_motion(decl: Declarations, t: sp.Symbol, s: tuple[sp.Symbol, ...],
+                     signals: Mapping[str, Any]) -> dict[str, sp.Expr]:
+    """``reference(t, m)``: the motion the controller tracks, name → expression of t (and the signals), for
+    any of the model's states, outputs and inputs; drawn beside the nominal, never integrated."""
+    if decl.reference is None:
+        return {}
+    values = _call(decl.reference, "reference", t, math_namespace(signals, where="reference"))
+    names = (*decl.states.names, *decl.outputs.names, *decl.inputs.names)
+    out = {}
+    for name, value in values.items():
+        if name not in names:
+            raise ModelError(f"reference: {name!r} is not a state, output or input of the model (its states, "
+                             f"outputs and inputs: {', '.join(names)})")
+        out[name] = _expression(value, f"reference: {name!r}", {t, *s})
+    return out
+
+
 def trace(decl: Declarations) -> Equations:
     """The model's functions called with symbols (``control``, then ``dynamics`` and ``output`` with u = K,
     and x0), each mistake a ModelError naming the function and the key."""
@@ -255,7 +275,8 @@ def trace(decl: Declarations) -> Equations:
     zeta = _matrix(_call(decl.output, "output", t, _Variables("state", X, "output"), _Variables("input", U, "output"),
                          _Variables("parameter", P, "output"), m), decl.outputs.names, "output", "output",
                    solves.allowed)
-    return Equations(decl, t, x, p, s, d, u, phi, zeta, initial_state(decl, p), tuple(solves.solves))
+    return Equations(decl, t, x, p, s, d, u, phi, zeta, initial_state(decl, p), tuple(solves.solves),
+                     reference_motion(decl, t, s, signals))
 
 
 @dataclass(frozen=True, eq=False)

@@ -69,6 +69,17 @@ class SymbolicSystem:
     def _row_width(self) -> int:
         return sched_mod.row_width(self.equations.declarations.all_signals, len(self._constants))
 
+    def reference_motion(self, t: np.ndarray) -> dict[str, np.ndarray]:
+        """The model's reference (``reference(t, m)``) at the times t: name → values (len(t),); {} without one."""
+        e = self.equations
+        if not e.reference:
+            return {}
+        names = list(e.reference)
+        rows = self.stage_schedule(t)[:, :1 + len(e.s)]
+        v = numpy_program(value_program((e.t, *e.s), (), [e.reference[n] for n in names]))(*rows.T)
+        v = np.broadcast_to(v, (len(rows), len(names)))
+        return {n: v[:, k].copy() for k, n in enumerate(names)}
+
     def stage_schedule(self, t: np.ndarray) -> np.ndarray:
         """Rows [t, s..., d...] at the times t (any shape, flattened), (n, 1 + n_s + n_d)
         (:mod:`sts_core.modelling.schedule`)."""
@@ -188,7 +199,23 @@ def model_description(eq: Equations, kernels: ModuleType | None = None, rtol: fl
         box=d.box, t_eval=d.t_eval, system=system, output_map=maps.outputs, output_sensitivity=maps.output_sensitivity,
         input_map=maps.inputs, input_sensitivity=maps.input_sensitivity,
         reference={"x_hat": sol.x[0], "y_hat": maps.outputs(sol.x, nominal)[0], "u_hat": maps.inputs(sol.x, nominal)[0]},
-        claims=None, requirements=d.requirements, rtol=rtol, atol=atol)
+        extra_reference=_reference_arrays(system, d), claims=None, requirements=d.requirements, rtol=rtol, atol=atol)
+
+
+def _reference_arrays(system: SymbolicSystem, d: Any) -> dict[str, tuple]:
+    """The model's reference as the reference group's x_ref, y_ref, u_ref (time, component): NaN where it gives
+    none; only those of which it gives a component."""
+    values = system.reference_motion(d.t_eval)
+    out = {}
+    for sym, dim, comps in (("x", "state", d.states), ("y", "output", d.outputs), ("u", "input", d.inputs)):
+        if any(n in values for n in comps.names):
+            a = np.full((len(d.t_eval), len(comps.names)), np.nan)
+            for k, n in enumerate(comps.names):
+                if n in values:
+                    a[:, k] = values[n]
+            out[f"{sym}_ref"] = (("time", dim), a, f"{dim} units",
+                                 f"the model's reference {dim}s (reference(t, m); NaN where it gives none)")
+    return out
 
 
 __all__ = ["SymbolicSystem", "model_description", "numpy_function"]

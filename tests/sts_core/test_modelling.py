@@ -163,6 +163,34 @@ def test_a_mistake_in_a_model_is_one_line_naming_the_key(edit, message):
         M.trace(M.declarations(_namespace(MSD.replace(*edit)), "msd"))
 
 
+@pytest.mark.parametrize("reference, message", [
+    ("reference = 0.1", "^reference: must be a function, got 0.1$"),
+    ("def reference(t, m):\n    return {\"w\": m.sin(t)}\n",
+     "^reference: 'w' is not a state, output or input of the model \\(its states, outputs and inputs: x, v, force, F\\)$"),
+    ("def reference(t, m):\n    return [m.sin(t)]\n", "^reference: must return a dict name -> expression, got list$"),
+    ("def reference(t, m):\n    return {\"x\": m.log(t - t)}\n", "^reference: 'x' is not finite"),
+])
+def test_a_mistake_in_a_reference_is_one_line_naming_it(reference, message):
+    with pytest.raises(M.ModelError, match=message):
+        M.trace(M.declarations(_namespace(MSD + "\n" + reference), "msd"))
+
+
+def test_a_reference_is_evaluated_on_the_grid_and_is_part_of_the_identity_not_of_the_kernels():
+    """reference(t, m) for x only: x_ref = 0.1 sin t on the time grid, NaN for v; the model's identity changes
+    with it (a store of another reference is another model's), its kernels' structure does not."""
+    plain = M.trace(M.declarations(_namespace(MSD), "msd"))
+    eq = M.trace(M.declarations(_namespace(MSD + "\ndef reference(t, m):\n    return {\"x\": 0.1 * m.sin(t)}\n"),
+                                "msd"))
+    assert eq.identity != plain.identity and eq.structure == plain.structure
+    d = M.model_description(eq)
+    dims, values, _, _ = d.extra_reference["x_ref"]
+    t = eq.declarations.t_eval
+    assert dims == ("time", "state") and set(d.extra_reference) == {"x_ref"}
+    np.testing.assert_allclose(values[:, 0], 0.1 * np.sin(t), rtol=0, atol=1e-15)
+    assert np.isnan(values[:, 1]).all()
+    assert M.model_description(plain).extra_reference == {}
+
+
 def test_a_missing_function_is_named():
     source = MSD[:MSD.index("def dynamics")] + MSD[MSD.index("def output"):]
     with pytest.raises(M.ModelError, match="^dynamics: missing \\(a model file defines states, parameters"):

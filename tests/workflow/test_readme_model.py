@@ -1,6 +1,6 @@
 """The README's model file as a user saves and runs it: `sts-reach run --model tracker.py` in its folder; its
 final bounds contain a grid of solve_ivp trajectories of the same equations written here, and the
-sensitivities start at S(t0) = ∂x0/∂p of its uncertain start."""
+sensitivities start at S(t0) = ∂x0/∂p of its uncertain start; its reference is stored and drawn."""
 
 import re
 import subprocess
@@ -50,3 +50,19 @@ def test_the_readmes_tracker_contains_solve_ivp_trajectories_and_starts_its_sens
                 assert np.all((V >= lo - tol) & (V <= up + tol)), (m, c, start)
     width = up - lo
     assert abs(width[0, 0] - 0.02) < 1e-9 and width[0, 1] == 0.0  # x(t0) spans the start's range, 2 cm; v(t0) = 0
+    # its reference(t, m), 0.1 sin t for x and none for v, is the store's and the report draws it dashed
+    ref = xr.open_zarr(store, group="reference", consolidated=False).x_ref.transpose("time", "state").values
+    np.testing.assert_allclose(ref[:, 0], 0.1 * np.sin(t), rtol=0, atol=1e-15)
+    assert np.isnan(ref[:, 1]).all()
+    from workflow import open_results
+    from workflow.config import RunConfig
+    from workflow.report.figures import time_series_figure
+
+    states = RunConfig.from_dict({"problem": {"model": str(tmp_path / "tracker.py")}}).description.states
+    fig = time_series_figure(open_results(store), "x", states)
+    drawn = [ln for ln in fig.axes[0].lines if ln.get_label() == "reference"]
+    assert len(drawn) == 1 and drawn[0].get_linestyle() == "--"
+    np.testing.assert_array_equal(drawn[0].get_ydata(), ref[:, 0])
+    assert not [ln for ln in fig.axes[1].lines if ln.get_label() == "reference"]  # none given for v
+    assert "the model's reference" in [h.get_label() for h in fig.legends[0].legend_handles]
+

@@ -11,7 +11,8 @@ problem description's :class:`~sts_core.description.Components`.
     >>> time_series_figure(open_results("s.zarr"), "x", description.states, ax=ax, select="theta1")
 
 Colours as the paper: green bounds, red nominal, blue validation trajectories; dashed dark green the
-bounds after falsification (group ``falsified``) when present.
+bounds after falsification (group ``falsified``) when present; dashed purple a model's own reference
+(``reference(t, m)``) when it gives one.
 """
 
 from __future__ import annotations
@@ -39,6 +40,7 @@ GREEN = "#2ca02c"          # bounds (paper: green)
 GREEN_FILL = "#98df8a"
 DARK_GREEN = "#0b5d1e"     # falsified bounds (dashed)
 RED = "#d62728"            # nominal
+REFERENCE = "#9467bd"      # a model's own reference (reference(t, m)), dashed
 BLUE = "#1f77b4"           # validation trajectories
 BOX_COLOURS = ("#00bcd4", "#e600e6", GREEN)  # t = 0 (cyan), 1.75 (magenta), 3.5 (green)
 BOX_TIMES = (0.0, 1.75, 3.5)
@@ -115,12 +117,15 @@ def time_series_figure(data: Any, sym: str, components: Components, *, ax: Axes 
     lo, up = d.lower[sym], d.upper[sym]
     flo, fup = d.f_lower[sym], d.f_upper[sym]
     nom = d.nominal[sym]
+    ref = d.reference.get(sym)
+    have_ref = ref is not None and bool(np.isfinite(ref[:, sel]).any())
     have_val = V is not None and V.shape[0] > 0
     any_outside = bool(have_val and lo is not None and up is not None and np.any((V < lo) | (V > up)))
     idx = drawn_subset(V, lo, up, max_drawn) if have_val else np.array([], dtype=int)
     ncols = min(2, n)
     nrows = (n + ncols - 1) // ncols
-    handles = _legend_handles(len(idx), V.shape[0] if have_val else 0, have_val, flo is not None, any_outside)
+    handles = _legend_handles(len(idx), V.shape[0] if have_val else 0, have_val, flo is not None, any_outside,
+                              have_ref)
     legend_rows = 1 if len(handles) <= 4 else 2
     if axes is None:
         if fig is None:
@@ -163,6 +168,8 @@ def time_series_figure(data: Any, sym: str, components: Components, *, ax: Axes 
                     a.plot(t[ti[keep]], scale * V[s[keep], ti[keep], k], "x", color="k", ms=3, zorder=6)
         if nom is not None:
             a.plot(t, scale * nom[:, k], color=RED, lw=1.4, zorder=7)
+        if ref is not None and np.isfinite(ref[:, k]).any():
+            a.plot(t, scale * ref[:, k], color=REFERENCE, lw=1.3, ls=(0, (4, 2)), zorder=8, label="reference")
         a.set_title(ptitle, fontsize=10, y=TITLE_Y)
         a.set_ylabel(ylabel)
         a.grid(True, alpha=0.3)
@@ -183,7 +190,8 @@ def time_series_figure(data: Any, sym: str, components: Components, *, ax: Axes 
     return fig
 
 
-def _legend_handles(n_drawn: int, n_valid: int, have_val: bool, have_fal: bool, outside: bool = False) -> list:
+def _legend_handles(n_drawn: int, n_valid: int, have_val: bool, have_fal: bool, outside: bool = False,
+                    reference: bool = False) -> list:
     h = [Patch(facecolor=GREEN_FILL, edgecolor=GREEN, alpha=0.8, label="over-approximation (Proposition 1)")]
     if have_fal:
         h.append(Line2D([], [], color=DARK_GREEN, ls="--", lw=1.2, label="after falsification"))
@@ -195,6 +203,8 @@ def _legend_handles(n_drawn: int, n_valid: int, have_val: bool, have_fal: bool, 
                         label="points outside the sampled bounds, before falsification" if have_fal
                         else "points outside the bounds"))
     h.append(Line2D([], [], color=RED, lw=1.6, label=r"nominal ($\hat p$)"))
+    if reference:
+        h.append(Line2D([], [], color=REFERENCE, lw=1.3, ls=(0, (4, 2)), label="the model's reference"))
     return h
 
 

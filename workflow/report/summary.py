@@ -104,6 +104,7 @@ class ReportData:
     n_validation: int
     n_failed: int
     groups: dict[str, xr.Dataset] = dataclasses.field(default_factory=dict, repr=False)
+    reference: dict[str, np.ndarray | None] = dataclasses.field(default_factory=dict)  # the model's own: sym -> (T, n)
 
 
 def report_data(source: Mapping[str, xr.Dataset] | xr.DataTree | ReportData) -> ReportData:
@@ -115,6 +116,7 @@ def report_data(source: Mapping[str, xr.Dataset] | xr.DataTree | ReportData) -> 
     t = time_axis(groups)
     ref, bnd, fal, val = (groups.get(k) for k in ("reference", "bounds", "falsified", "validation"))
     nominal = {sym: array(ref, f"{sym}_hat", ("time", dim)) for sym, dim in SYMBOLS}
+    reference = {sym: array(ref, f"{sym}_ref", ("time", dim)) for sym, dim in SYMBOLS}
     lower, upper, f_lower, f_upper, values = {}, {}, {}, {}, {}
     for sym, dim in SYMBOLS:
         lower[sym] = array(bnd, f"{sym}_lower", ("time", dim))
@@ -133,7 +135,7 @@ def report_data(source: Mapping[str, xr.Dataset] | xr.DataTree | ReportData) -> 
             ok &= np.asarray(val["status"].values) == 0
         n_failed = int((~ok).sum())
         values = {k: (v[ok] if v is not None else None) for k, v in values.items()}
-    return ReportData(t, nominal, lower, upper, f_lower, f_upper, values, n_validation, n_failed, groups)
+    return ReportData(t, nominal, lower, upper, f_lower, f_upper, values, n_validation, n_failed, groups, reference)
 
 
 def final_bounds_rows(d: ReportData, comps: Mapping[str, Any]) -> list[dict[str, Any]]:
