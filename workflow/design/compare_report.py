@@ -22,7 +22,7 @@ DISAGREE_RANKS = 1  # designs whose two ranks differ by this much or more are di
 
 
 def _open(root: Path, group: str) -> xr.Dataset:
-    return xr.open_zarr(root, group=group, consolidated=False).load()
+    return xr.open_zarr(root, group=group, consolidated=False, chunks=None).load()
 
 
 def design_config(path: Path) -> RunConfig:

@@ -397,7 +397,7 @@ def run_tune(search: Search, path: str | Path, executor, log: Callable[[str], No
         record.confirm.phase("confirm", start)
         import xarray as xr
 
-        ranking = xr.open_zarr(root, group="ranking", consolidated=False).load()
+        ranking = xr.open_zarr(root, group="ranking", consolidated=False, chunks=None).load()
         for c, v, ok in zip(ranking["controller"].values, ranking["score"].values, ranking["confirmed"].values):
             record.scores[str(c)], record.confirmed[str(c)] = float(v), bool(ok == 1)
         _write_screen(search, entries, record, root, confirm)

@@ -25,7 +25,7 @@ TCST = "authors TCST"  # the STS system's design to beat, when a search has it a
 
 
 def _open(root: Path, group: str) -> xr.Dataset:
-    return xr.open_zarr(root, group=group, consolidated=False).load()
+    return xr.open_zarr(root, group=group, consolidated=False, chunks=None).load()
 
 
 def tune_summary(store: str | Path) -> dict[str, Any]:

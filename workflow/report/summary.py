@@ -501,7 +501,7 @@ def open_requirements(path: str | Path) -> xr.Dataset | None:
     path = Path(path)
     if not (path / "requirements" / "zarr.json").exists():
         return None
-    return xr.open_zarr(path, group="requirements", consolidated=False).load()
+    return xr.open_zarr(path, group="requirements", consolidated=False, chunks=None).load()
 
 
 def requirements_verdict(store_path: str | Path) -> tuple[dict[str, int], str]:

@@ -30,8 +30,8 @@ from storage.lock import RunLock
 from storage.store import Store, make_dataset, tidy_leftovers
 
 from ..config import RunConfig, package_version
-from .tasks import (check_chunk, falsification_start, packed_config, run_chunk, segment_sensitivity_bounds,
-                    simulate_vertices, systems, warm_up_run)
+from .tasks import (check_chunk, falsification_start, keep_in_process, packed_config, run_chunk,
+                    segment_sensitivity_bounds, simulate_vertices, systems, warm_up_run)
 
 VERTEX_CHUNK = 256
 DERIVED_GROUPS = ("bounds", "convergence", "falsified", "sensitivity", "requirements", "guaranteed")  # from the samples
@@ -336,6 +336,7 @@ def integration_tasks(config: RunConfig, store: Store, record: RunRecord, log, v
 
 def _run_analysis(config: RunConfig, store: Store, executor, log, verify: bool = False) -> RunRecord:
     record = RunRecord()
+    keep_in_process(config)
     executor.warm_up(warm_up_run, config.to_json(), packed_config(config), share=True)
     start = time.perf_counter()  # the integrations' phase includes P_b's template, made while they start
     record.task_summaries = executor.map(run_chunk, integration_tasks(config, store, record, log, verify),

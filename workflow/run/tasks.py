@@ -33,6 +33,15 @@ def load_config(config_json: str) -> RunConfig:
     return received if received is not None else RunConfig.from_dict(json.loads(config_json))
 
 
+def keep_in_process(config: RunConfig) -> None:
+    """``config`` as built here, for the tasks that run in this process (a serial run's): its closed loop (for STS
+    the Riccati solution, ~0.5 s) is not built a second time from its JSON, as a worker's is not
+    (:func:`warm_up_run`)."""
+    config_json = config.to_json()
+    if config_json not in _RECEIVED:
+        _RECEIVED[config_json] = config
+
+
 def packed_config(config: RunConfig) -> bytes | None:
     """``config`` pickled whole, closed loop included, for :func:`warm_up_run`; None if it does not pickle."""
     import pickle
