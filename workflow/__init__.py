@@ -11,7 +11,7 @@ parameter matters, and when) as an ``xarray.Dataset``; ``report_from_store`` wri
 from importlib import import_module
 
 _EXPORTS = {"analyse": "api", "compare_pool": "api", "open_results": "api", "run_record": "api", "as_config": "api",
-            "RunConfig": "config", "ConfigError": "config", "report_from_store": "report",
+            "RunConfig": "config", "ConfigError": "config", "report_from_store": "api",
             "sensitivity": "run.importance", "tune": "api"}
 
 __all__ = sorted(_EXPORTS)

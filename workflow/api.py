@@ -21,6 +21,28 @@ from .run.executors import DaskExecutor, SerialExecutor, local_cluster
 from .run.pipeline import RunRecord, run_analysis
 
 
+def report_from_store(store_path: str | Path, out_dir: str | Path, **options: Any) -> list[Path]:
+    """The report of a finished store of any kind, written into ``out_dir``; the paths of its files. A run's:
+    :func:`workflow.report.report.run_report` (``options``: its own); a comparison's:
+    :func:`~workflow.design.compare_report.comparison_report`; a search's: :func:`~workflow.design.tune_report.tune_report`."""
+    from storage.store import store_attrs
+
+    from .report.report import readable_store, run_report
+    from .status import KINDS
+
+    path = readable_store(store_path)
+    kind = store_attrs(path).get("kind")
+    if kind not in KINDS:
+        return run_report(path, Path(out_dir), **options)
+    from .design.compare_report import comparison_report
+    from .design.tune_report import tune_report
+
+    last, command = ("ranking", "sts-reach compare") if kind == "sts-reach comparison" else ("screen", kind)
+    if not (path / last / "zarr.json").exists():
+        raise FileNotFoundError(f"{path}: the {KINDS[kind]} has not finished (no {last} group); run `{command}` again")
+    return (comparison_report if kind == "sts-reach comparison" else tune_report)(path, Path(out_dir))
+
+
 def as_config(config: RunConfig | dict | str | Path | None) -> RunConfig:
     """A RunConfig from a RunConfig, a dictionary of TOML sections, a TOML file path, or None (the paper's)."""
     if isinstance(config, RunConfig):

@@ -244,7 +244,7 @@ def run_bench(samples: int = 500, workers: int | None = None, baseline_samples: 
 
         from .run.executors import DaskExecutor, local_cluster
         from .run.pipeline import run_analysis
-        from .report.report import report_from_store
+        from .report.report import run_report
 
         n_workers = workers or os.cpu_count() or 1
         with tempfile.TemporaryDirectory(dir=store_dir) as tmp, \
@@ -255,7 +255,7 @@ def run_bench(samples: int = 500, workers: int | None = None, baseline_samples: 
                                   log=lambda m: None)
             analysis = time.perf_counter() - start
             start = time.perf_counter()
-            report_from_store(Path(tmp) / "bench.zarr", Path(tmp) / "report")
+            run_report(Path(tmp) / "bench.zarr", Path(tmp) / "report")
             report = time.perf_counter() - start
             size = sum(f.stat().st_size for f in (Path(tmp) / "bench.zarr").rglob("*") if f.is_file())
             worker_rss = sorted(round(v, 1) for v in client.run(_own_peak_rss_mib).values())

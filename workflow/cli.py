@@ -302,7 +302,7 @@ def cmd_status(args) -> int:
 def cmd_report(args) -> int:
     from storage.store import StoreError
 
-    from .report.report import report_from_store
+    from .api import report_from_store
 
     from .config import ConfigError
 

@@ -25,7 +25,7 @@ from sts_core.description import Components, ProblemDescription
 from sts_core.parameters import ParameterBox
 from workflow.api import analyse, open_results
 from workflow.config import Plugin, register_plugin
-from workflow.report import report_from_store
+from workflow.report import run_report
 
 from ..sts_core.toy_systems import AffineSystem
 
@@ -122,7 +122,7 @@ def check_problem(system: Plugin | dict, config: dict, tmp_path: Path, leaks: bo
     check_sensitivity_group(serial, d)
 
     out = tmp_path / "report"
-    report_from_store(tmp_path / "serial.zarr", out)
+    run_report(tmp_path / "serial.zarr", out)
     summary = json.loads((out / "summary.json").read_text())
     if "falsified" in serial.children:
         record = json.loads(serial["falsified"].attrs["record"])

@@ -3,13 +3,13 @@ functions), the figures (:mod:`.figures`, one function per figure, each returnin
 written report (:mod:`.report`: ``summary.md``, ``summary.json`` and the PNGs, each file whole or not at
 all through :mod:`.files`).
 
-``report_from_store`` and ``write_report`` are loaded on first use, so that a worker importing the
+``run_report`` and ``write_report`` are loaded on first use, so that a worker importing the
 numbers does not import the writer.
 """
 
 from importlib import import_module
 
-_EXPORTS = {"report_from_store": "report", "write_report": "report"}
+_EXPORTS = {"run_report": "report", "write_report": "report"}
 
 __all__ = sorted(_EXPORTS)
 

@@ -3,7 +3,7 @@
 containment, claims and Proposition 1's d), the figures from :mod:`workflow.report.figures`; this module
 only saves and writes.
 
-:func:`report_from_store` reads a finished store; :func:`write_report` takes its groups as xarray
+:func:`run_report` reads a finished run's store; :func:`write_report` takes its groups as xarray
 Datasets (as stored, see ``storage/schema.py``: angles in radians) and writes into ``out_dir``:
 
 - ``states.png``, ``outputs.png``, ``inputs.png``: the over-approximations [r̲(t), r̄(t)] of x, y, u,
@@ -36,7 +36,7 @@ from .files import DPI, png_bytes, write_file
 from . import summary as S
 from .summary import drawn_indices  # noqa: F401 (re-exported: the report's choice of drawn trajectories)
 
-__all__ = ["write_report", "report_from_store", "drawn_indices", "figure_captions", "PAPER_TIMINGS_H"]
+__all__ = ["write_report", "run_report", "readable_store", "drawn_indices", "figure_captions", "PAPER_TIMINGS_H"]
 
 
 # The paper's timings (section "Numerical application"), printed beside ours for the STS system only.
@@ -479,7 +479,7 @@ def write_report(groups: dict[str, xr.Dataset], out_dir: Path, *, claims: list[d
     that returns it, called once the figures are drawing); ``extra``: further
     summary.json keys. ``sensitivity``: the store's ``sensitivity`` group (its figures and section).
     ``executor`` (:mod:`workflow.run.executors`): draw the PNGs as its tasks. ``drawing`` and ``sent``: the
-    caller's drawing and the sensitivity figures it has sent already (:func:`report_from_store`).
+    caller's drawing and the sensitivity figures it has sent already (:func:`run_report`).
     """
     t_start = _time.perf_counter()
     out_dir = Path(out_dir)
@@ -625,14 +625,9 @@ def write_report(groups: dict[str, xr.Dataset], out_dir: Path, *, claims: list[d
     return paths + [js, md]
 
 
-def report_from_store(store_path: str | Path, out_dir: Path, max_figure_samples: int = 2000,
-                      config: "RunConfig | None" = None, executor=None) -> list[Path]:
-    """The report of a finished store (a comparison's: :func:`~workflow.design.compare_report.comparison_report`;
-    a search's: :func:`~workflow.design.tune_report.tune_report`).
-    Containment reads the validation and corner groups chunk by chunk; the figures load at most
-    ``max_figure_samples`` validation trajectories (every one leaving the bounds first), so memory does
-    not grow with the number of samples. ``config``: the store's configuration when already built (the
-    run that made the store), else built from the store. ``executor``: draw the figures as its tasks."""
+def readable_store(store_path: str | Path) -> Path:
+    """The store's path, if a report can read it now: FileNotFoundError when there is no store, StoreError while
+    a run writes it."""
     path = Path(store_path)
     if not (path / "zarr.json").exists():
         raise FileNotFoundError(f"{path}: no sts-reach store here")
@@ -643,17 +638,20 @@ def report_from_store(store_path: str | Path, out_dir: Path, max_figure_samples:
     if holder is not None:
         raise StoreError(f"{path}: a run (host {holder.get('host')}, pid {holder.get('pid')}) is writing this store; "
                          "make the report when it has finished (`sts-reach status` shows how far it is)")
-    kind = store_attrs(path).get("kind")
-    if kind in ("sts-reach comparison", "sts-reach tune"):  # a store of designs
-        from ..design.compare_report import comparison_report
-        from ..design.tune_report import tune_report
-        from ..status import KINDS
+    return path
 
-        last, command = ("ranking", "sts-reach compare") if kind == "sts-reach comparison" else ("screen", kind)
-        if not (path / last / "zarr.json").exists():
-            raise FileNotFoundError(f"{path}: the {KINDS[kind]} has not finished (no {last} group); run "
-                                    f"`{command}` again")
-        return (comparison_report if kind == "sts-reach comparison" else tune_report)(path, Path(out_dir))
+
+def run_report(store_path: str | Path, out_dir: Path, max_figure_samples: int = 2000,
+               config: "RunConfig | None" = None, executor=None) -> list[Path]:
+    """The report of a finished run's store (a store of designs: :func:`workflow.api.report_from_store`).
+    Containment reads the validation and corner groups chunk by chunk; the figures load at most
+    ``max_figure_samples`` validation trajectories (every one leaving the bounds first), so memory does
+    not grow with the number of samples. ``config``: the store's configuration when already built (the
+    run that made the store), else built from the store. ``executor``: draw the figures as its tasks."""
+    path = readable_store(store_path)
+    if store_attrs(path).get("kind"):  # a comparison's or a search's: the designs' report is above this one
+        raise FileNotFoundError(f"{path}: a store of designs; its report is workflow.report_from_store's "
+                                "(`sts-reach report`)")
     lazy = {g: ds for g in ("reference", "samples", "bounds", "validation", "corners", "convergence", "falsified",
                             "sensitivity", "guaranteed")
             if (ds := open_group(path, g)) is not None}

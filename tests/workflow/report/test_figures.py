@@ -14,7 +14,7 @@ from sts_core.systems.sts import plugin as sts
 from workflow.report import figures as F
 from workflow.report import summary as S
 from workflow.api import analyse, as_config, open_results
-from workflow.report import report_from_store
+from workflow.report import run_report
 
 from .test_report import _groups
 
@@ -71,7 +71,7 @@ def test_whole_figures_and_the_convergence_on_given_axes(pendulum):
 
 def test_a_system_without_claims_is_not_reported_against_the_paper(pendulum, tmp_path):
     store, _ = pendulum
-    files = {p.name for p in report_from_store(store, tmp_path / "report")}
+    files = {p.name for p in run_report(store, tmp_path / "report")}
     assert {"states.png", "outputs.png", "inputs.png", "summary.json", "summary.md"} <= files
     assert not files & {"com_position.png", "com_velocity.png", "dzeta_effect.png"}
     md = (tmp_path / "report" / "summary.md").read_text()

@@ -72,13 +72,13 @@ def test_end_to_end_on_a_local_cluster(tmp_path, small_config):
     # Containment is read chunk by chunk (2 chunks of 8) and equals it on the whole array at once;
     # figures from a subset of 5 trajectories leave the containment numbers as they are.
     from sts_core.validation import containment
-    from workflow.report import report_from_store
+    from workflow.report import run_report
 
     V = validation.x.values
     tol = {k: config["trust"][k] for k in ("rtol", "atol")}  # the report's containment tolerance
     whole = containment(V, bounds.x_lower.values, bounds.x_upper.values, names=list(bounds.state.values), **tol).to_dict()
     assert summary["containment"]["x"] == json.loads(json.dumps(whole))
-    report_from_store(store, tmp_path / "subset", max_figure_samples=5)
+    run_report(store, tmp_path / "subset", max_figure_samples=5)
     subset = json.loads((tmp_path / "subset" / "summary.json").read_text())
     assert subset["containment"] == summary["containment"] and subset["n_validation"] == 16
     assert any("drawn from 5 of the 16" in n for n in subset["notes"])
