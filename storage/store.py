@@ -21,7 +21,6 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Iterable
 
-import dask.array as da
 import numpy as np
 import xarray as xr
 import zarr
@@ -329,6 +328,8 @@ class Store:
             if existing.sizes.get("sample") != n or not np.array_equal(existing["p"].values, p):
                 raise StoreError(f"{self.path}/{group}: its parameter samples differ from this configuration's")
             return
+        import dask.array as da  # here: 0.4 s of imports that status, report and a refusal never need
+
         data = {"p": p}
         for name, shape in variables.items():
             per_chunk = schema.variables[group][name][0][0] == "chunk"

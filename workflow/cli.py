@@ -204,7 +204,7 @@ def _answered_from_store(args, overrides: dict) -> bool:
             return False
         from storage.store import store_attrs
 
-        from .run.pipeline import sample_groups
+        from .config import sample_groups
 
         bounds = store_attrs(Path(args.store) / "bounds")
     except Exception:  # noqa: BLE001 -- a probe that only reads: the full run meets the same and says what it is

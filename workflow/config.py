@@ -418,3 +418,23 @@ def _validate(cfg: dict, describe: bool = True) -> tuple[dict, ProblemDescriptio
 
 
 PLUGINS: dict[str, Plugin] = {}  # registered in this process (register_plugin), and the built-in ones once used
+
+
+DERIVED_GROUPS = ("bounds", "convergence", "falsified", "sensitivity", "requirements", "guaranteed")  # from the samples
+
+
+def sample_groups(config: RunConfig) -> list[str]:
+    """The groups of sampled trajectories that the configuration asks for: P_b, and P_s and the corners if on."""
+    s = config["sampling"]
+    return ["samples"] + (["validation"] if s["validation_samples"] else []) + (["corners"] if s["corners"] else [])
+
+
+def derived_groups_wanted(config: RunConfig, requirements: bool | None = None) -> list[str]:
+    """The groups after the integrations that the configuration asks for, in the order they are written
+    (``requirements``: whether it asks any, when known without building the description)."""
+    if requirements is None:
+        requirements = bool(getattr(config, "requirements", ()))
+    on = {"convergence": config["trust"]["convergence"], "falsified": config["falsification"]["enabled"],
+          "sensitivity": config["sensitivity"]["enabled"], "requirements": requirements,
+          "guaranteed": config["trust"]["guaranteed"]}
+    return ["bounds", *[g for g in DERIVED_GROUPS[1:] if on[g]]]

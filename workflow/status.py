@@ -11,7 +11,7 @@ from storage.lock import RunLock
 from storage.schema import SCHEMA_VERSION
 from storage.store import Store, StoreError, store_attrs
 
-from .run.pipeline import derived_groups_wanted, sample_groups
+from .config import derived_groups_wanted, sample_groups
 
 KINDS = {"sts-reach comparison": "comparison", "sts-reach tune": "search"}  # stores of designs
 

@@ -121,8 +121,9 @@ def analyse_design(store_path: str, config_json: str, threads: int | None = 1) -
     its problem, its integrations, its derived groups; a search's designs are each one such task, so that
     the client does nothing per design. Returns its status ("analysed" or "failed"), the reason, the chunks
     computed per group and the seconds; never raises for the design's own failure."""
+    from ..config import sample_groups
     from ..run.executors import SerialExecutor
-    from ..run.pipeline import final_bounds, integration_failures, sample_groups
+    from ..run.pipeline import final_bounds, integration_failures
     from ..run.tasks import limit_threads, load_config, run_chunk
 
     limit_threads(threads)
@@ -158,7 +159,8 @@ def analyse_designs(pool: Pool, root: Path, executor, record: ComparisonRecord, 
     all of them as one batch, interleaved design by design, then their derived groups, several designs at
     once (``compare.parallel_designs``); each design's status, reason and work in ``record.designs``. The
     caller holds the root's lock."""
-    from ..run.pipeline import integration_failures, sample_groups
+    from ..config import sample_groups
+    from ..run.pipeline import integration_failures
 
     start = time.perf_counter()
     stores: dict[str, Store] = {}

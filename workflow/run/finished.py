@@ -47,7 +47,7 @@ def store_finished(config: RunConfig, store_path: str | Path) -> bool:
     from storage.schema import SCHEMA_VERSION
     from storage.store import Store, leftovers, store_attrs
 
-    from .pipeline import DERIVED_GROUPS, derived_groups_wanted, sample_groups
+    from ..config import DERIVED_GROUPS, derived_groups_wanted, sample_groups
 
     path = Path(store_path)
     if not (path / "zarr.json").is_file():

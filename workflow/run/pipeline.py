@@ -29,12 +29,11 @@ from sts_core.validation import Witnesses
 from storage.lock import RunLock
 from storage.store import Store, make_dataset, tidy_leftovers
 
-from ..config import RunConfig, package_version
+from ..config import DERIVED_GROUPS, RunConfig, derived_groups_wanted, package_version, sample_groups
 from .tasks import (check_chunk, falsification_start, keep_in_process, packed_config, run_chunk,
                     segment_sensitivity_bounds, simulate_vertices, systems, warm_up_run)
 
 VERTEX_CHUNK = 256
-DERIVED_GROUPS = ("bounds", "convergence", "falsified", "sensitivity", "requirements", "guaranteed")  # from the samples
 BOUNDS_WINDOW = 64  # sample chunks of stored bounds read at a time
 
 
@@ -89,22 +88,6 @@ def prepare_store(config: RunConfig, store: Store) -> Iterator[str]:
     store.init_sample_group(schema, "samples", latin_hypercube(d.box, s["samples"], s["seed"]), t, s["chunk_size"],
                             {"x": (T, n["state"]), "S_x": (T, n["state"], n["param"]), **per_chunk})
     yield "samples"
-
-
-def sample_groups(config: RunConfig) -> list[str]:
-    s = config["sampling"]
-    return ["samples"] + (["validation"] if s["validation_samples"] else []) + (["corners"] if s["corners"] else [])
-
-
-def derived_groups_wanted(config: RunConfig, requirements: bool | None = None) -> list[str]:
-    """The groups after the integrations that the configuration asks for, in the order they are written
-    (``requirements``: whether it asks any, when known without building the description)."""
-    if requirements is None:
-        requirements = bool(getattr(config, "requirements", ()))
-    on = {"convergence": config["trust"]["convergence"], "falsified": config["falsification"]["enabled"],
-          "sensitivity": config["sensitivity"]["enabled"], "requirements": requirements,
-          "guaranteed": config["trust"]["guaranteed"]}
-    return ["bounds", *[g for g in DERIVED_GROUPS[1:] if on[g]]]
 
 
 def final_bounds(store: Store, bounds: bool = True) -> dict[str, np.ndarray]:
