@@ -2,7 +2,7 @@
 parameters: an uncertain initial state), the time grid, tabulated signals, its design variables (a
 controller's constants, ``design``), its requirements, and its functions: ``control`` (or, for the paper's
 LQR designed by the tool, ``nominal_input`` and ``lqr``), ``dynamics`` and ``output``, and the motion it tracks
-(``reference``, drawn in the report); each mistake a
+(``reference_motion``, drawn in the report); each mistake a
 :class:`ModelError` naming the key."""
 
 from __future__ import annotations
@@ -127,7 +127,7 @@ class Declarations:
 
 REQUIRED = ("states", "parameters", "inputs", "outputs", "x0", "time", "dynamics", "output")
 OPTIONAL = ("control", "nominal_input", "lqr", "design", "title", "long_names", "display", "signals", "requirements",
-            "reference")
+            "reference_motion")
 
 
 def _names(value: Any, key: str) -> dict[str, str]:
@@ -330,7 +330,7 @@ def declarations(namespace: Mapping[str, Any], name: str = "model", overrides: M
         missing = "control" if not has_lqr else ("lqr" if "lqr" not in namespace else "nominal_input")
         raise ModelError(f"{missing}: missing (a model file gives control(t, x, p, m), or nominal_input(t, m) and "
                          "lqr = {\"Q\": ..., \"R\": ..., \"S\": ...} for the LQR designed by sts-reach)")
-    for fn in ("control", "nominal_input", "dynamics", "output", "reference"):
+    for fn in ("control", "nominal_input", "dynamics", "output", "reference_motion"):
         if fn in namespace and not callable(namespace[fn]):
             raise ModelError(f"{fn}: must be a function, got {namespace[fn]!r}")
     states, inputs, outputs = (_names(namespace[k], k) for k in ("states", "inputs", "outputs"))
@@ -390,4 +390,4 @@ def declarations(namespace: Mapping[str, Any], name: str = "model", overrides: M
         control=namespace.get("control"), dynamics=namespace["dynamics"], output=namespace["output"],
         requirements=tuple(dict(r) for r in requirements), x0_function=x0_function, design=design,
         design_values=values, nominal_input=namespace.get("nominal_input"), lqr=lqr,
-        reference=namespace.get("reference"))
+        reference=namespace.get("reference_motion"))

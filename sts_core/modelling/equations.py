@@ -235,18 +235,18 @@ def initial_state(decl: Declarations, p: tuple[sp.Symbol, ...]) -> sp.Matrix:
 
 def reference_motion(decl: Declarations, t: sp.Symbol, s: tuple[sp.Symbol, ...],
                      signals: Mapping[str, Any]) -> dict[str, sp.Expr]:
-    """``reference(t, m)``: the motion the controller tracks, name → expression of t (and the signals), for
+    """``reference_motion(t, m)``: the motion the controller tracks, name → expression of t (and the signals), for
     any of the model's states, outputs and inputs; drawn beside the nominal, never integrated."""
     if decl.reference is None:
         return {}
-    values = _call(decl.reference, "reference", t, math_namespace(signals, where="reference"))
+    values = _call(decl.reference, "reference_motion", t, math_namespace(signals, where="reference_motion"))
     names = (*decl.states.names, *decl.outputs.names, *decl.inputs.names)
     out = {}
     for name, value in values.items():
         if name not in names:
-            raise ModelError(f"reference: {name!r} is not a state, output or input of the model (its states, "
+            raise ModelError(f"reference_motion: {name!r} is not a state, output or input of the model (its states, "
                              f"outputs and inputs: {', '.join(names)})")
-        out[name] = _expression(value, f"reference: {name!r}", {t, *s})
+        out[name] = _expression(value, f"reference_motion: {name!r}", {t, *s})
     return out
 
 

@@ -70,7 +70,7 @@ class SymbolicSystem:
         return sched_mod.row_width(self.equations.declarations.all_signals, len(self._constants))
 
     def reference_motion(self, t: np.ndarray) -> dict[str, np.ndarray]:
-        """The model's reference (``reference(t, m)``) at the times t: name → values (len(t),); {} without one."""
+        """The model's reference (``reference_motion(t, m)``) at the times t: name → values (len(t),); {} without one."""
         e = self.equations
         if not e.reference:
             return {}
@@ -214,7 +214,7 @@ def _reference_arrays(system: SymbolicSystem, d: Any) -> dict[str, tuple]:
                 if n in values:
                     a[:, k] = values[n]
             out[f"{sym}_ref"] = (("time", dim), a, f"{dim} units",
-                                 f"the model's reference {dim}s (reference(t, m); NaN where it gives none)")
+                                 f"the model's reference {dim}s (reference_motion(t, m); NaN where it gives none)")
     return out
 
 

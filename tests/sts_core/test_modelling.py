@@ -164,22 +164,22 @@ def test_a_mistake_in_a_model_is_one_line_naming_the_key(edit, message):
 
 
 @pytest.mark.parametrize("reference, message", [
-    ("reference = 0.1", "^reference: must be a function, got 0.1$"),
-    ("def reference(t, m):\n    return {\"w\": m.sin(t)}\n",
-     "^reference: 'w' is not a state, output or input of the model \\(its states, outputs and inputs: x, v, force, F\\)$"),
-    ("def reference(t, m):\n    return [m.sin(t)]\n", "^reference: must return a dict name -> expression, got list$"),
-    ("def reference(t, m):\n    return {\"x\": m.log(t - t)}\n", "^reference: 'x' is not finite"),
+    ("reference_motion = 0.1", "^reference_motion: must be a function, got 0.1$"),
+    ("def reference_motion(t, m):\n    return {\"w\": m.sin(t)}\n",
+     "^reference_motion: 'w' is not a state, output or input of the model \\(its states, outputs and inputs: x, v, force, F\\)$"),
+    ("def reference_motion(t, m):\n    return [m.sin(t)]\n", "^reference_motion: must return a dict name -> expression, got list$"),
+    ("def reference_motion(t, m):\n    return {\"x\": m.log(t - t)}\n", "^reference_motion: 'x' is not finite"),
 ])
-def test_a_mistake_in_a_reference_is_one_line_naming_it(reference, message):
+def test_a_mistake_in_a_reference_motion_is_one_line_naming_it(reference, message):
     with pytest.raises(M.ModelError, match=message):
         M.trace(M.declarations(_namespace(MSD + "\n" + reference), "msd"))
 
 
 def test_a_reference_is_evaluated_on_the_grid_and_is_part_of_the_identity_not_of_the_kernels():
-    """reference(t, m) for x only: x_ref = 0.1 sin t on the time grid, NaN for v; the model's identity changes
+    """reference_motion(t, m) for x only: x_ref = 0.1 sin t on the time grid, NaN for v; the model's identity changes
     with it (a store of another reference is another model's), its kernels' structure does not."""
     plain = M.trace(M.declarations(_namespace(MSD), "msd"))
-    eq = M.trace(M.declarations(_namespace(MSD + "\ndef reference(t, m):\n    return {\"x\": 0.1 * m.sin(t)}\n"),
+    eq = M.trace(M.declarations(_namespace(MSD + "\ndef reference_motion(t, m):\n    return {\"x\": 0.1 * m.sin(t)}\n"),
                                 "msd"))
     assert eq.identity != plain.identity and eq.structure == plain.structure
     d = M.model_description(eq)
@@ -189,6 +189,9 @@ def test_a_reference_is_evaluated_on_the_grid_and_is_part_of_the_identity_not_of
     np.testing.assert_allclose(values[:, 0], 0.1 * np.sin(t), rtol=0, atol=1e-15)
     assert np.isnan(values[:, 1]).all()
     assert M.model_description(plain).extra_reference == {}
+    # a helper of the model's own named `reference` (as the shipped pendulum's) is no declaration
+    helper = M.trace(M.declarations(_namespace(MSD + "\ndef reference(t, m):\n    return (0.1, 0.2)\n"), "msd"))
+    assert helper.reference == {}
 
 
 def test_a_missing_function_is_named():

@@ -50,7 +50,7 @@ def test_the_readmes_tracker_contains_solve_ivp_trajectories_and_starts_its_sens
                 assert np.all((V >= lo - tol) & (V <= up + tol)), (m, c, start)
     width = up - lo
     assert abs(width[0, 0] - 0.02) < 1e-9 and width[0, 1] == 0.0  # x(t0) spans the start's range, 2 cm; v(t0) = 0
-    # its reference(t, m), 0.1 sin t for x and none for v, is the store's and the report draws it dashed
+    # its reference_motion(t, m), 0.1 sin t for x and none for v, is the store's and the report draws it dashed
     ref = xr.open_zarr(store, group="reference", consolidated=False).x_ref.transpose("time", "state").values
     np.testing.assert_allclose(ref[:, 0], 0.1 * np.sin(t), rtol=0, atol=1e-15)
     assert np.isnan(ref[:, 1]).all()

@@ -12,7 +12,7 @@ problem description's :class:`~sts_core.description.Components`.
 
 Colours as the paper: green bounds, red nominal, blue validation trajectories; dashed dark green the
 bounds after falsification (group ``falsified``) when present; dashed purple a model's own reference
-(``reference(t, m)``) when it gives one.
+(``reference_motion(t, m)``) when it gives one.
 """
 
 from __future__ import annotations
@@ -40,7 +40,7 @@ GREEN = "#2ca02c"          # bounds (paper: green)
 GREEN_FILL = "#98df8a"
 DARK_GREEN = "#0b5d1e"     # falsified bounds (dashed)
 RED = "#d62728"            # nominal
-REFERENCE = "#9467bd"      # a model's own reference (reference(t, m)), dashed
+REFERENCE = "#9467bd"      # a model's own reference (reference_motion(t, m)), dashed
 BLUE = "#1f77b4"           # validation trajectories
 BOX_COLOURS = ("#00bcd4", "#e600e6", GREEN)  # t = 0 (cyan), 1.75 (magenta), 3.5 (green)
 BOX_TIMES = (0.0, 1.75, 3.5)

@@ -36,10 +36,11 @@ def load_config(config_json: str) -> RunConfig:
 def keep_in_process(config: RunConfig) -> None:
     """``config`` as built here, for the tasks that run in this process (a serial run's): its closed loop (for STS
     the Riccati solution, ~0.5 s) is not built a second time from its JSON, as a worker's is not
-    (:func:`warm_up_run`)."""
+    (:func:`warm_up_run`). Kept by :func:`load_config`'s cache only (a search's worker meets hundreds of designs)."""
     config_json = config.to_json()
-    if config_json not in _RECEIVED:
-        _RECEIVED[config_json] = config
+    _RECEIVED[config_json] = config
+    load_config(config_json)
+    _RECEIVED.pop(config_json, None)  # still there when this process had loaded the configuration already
 
 
 def packed_config(config: RunConfig) -> bytes | None:

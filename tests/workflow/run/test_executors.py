@@ -65,6 +65,23 @@ def test_a_workers_warm_up_keeps_the_configuration_the_client_sent(monkeypatch):
     tasks.load_config.cache_clear()
 
 
+def test_a_serial_runs_tasks_use_the_configuration_it_built_and_keep_nothing_else():
+    """keep_in_process: the tasks of this process load the very configuration the run built (its closed loop not
+    built again from the JSON); once loaded, nothing is held beside load_config's bounded cache, so that a search's
+    worker, which meets hundreds of designs, does not grow with them."""
+    from workflow.config import RunConfig
+    from workflow.run import tasks
+
+    tasks.load_config.cache_clear()
+    config = RunConfig.from_dict({"problem": {"system": "pendulum"}, "sampling": {"samples": 5}})
+    tasks.keep_in_process(config)
+    assert tasks.load_config(config.to_json()) is config and tasks._RECEIVED == {}
+    again = RunConfig.from_dict({"problem": {"system": "pendulum"}, "sampling": {"samples": 5}})
+    tasks.keep_in_process(again)  # loaded already (a design's task loads its configuration first)
+    assert tasks.load_config(config.to_json()) is config and tasks._RECEIVED == {}
+    tasks.load_config.cache_clear()
+
+
 def _worker_state() -> tuple[bool, int, str | None]:
     import sys
 
