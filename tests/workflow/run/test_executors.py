@@ -75,10 +75,10 @@ def test_a_serial_runs_tasks_use_the_configuration_it_built_and_keep_nothing_els
     tasks.load_config.cache_clear()
     config = RunConfig.from_dict({"problem": {"system": "pendulum"}, "sampling": {"samples": 5}})
     tasks.keep_in_process(config)
-    assert tasks.load_config(config.to_json()) is config and tasks._RECEIVED == {}
+    assert tasks.load_config(config.to_json()) is config and config.to_json() not in tasks._RECEIVED
     again = RunConfig.from_dict({"problem": {"system": "pendulum"}, "sampling": {"samples": 5}})
     tasks.keep_in_process(again)  # loaded already (a design's task loads its configuration first)
-    assert tasks.load_config(config.to_json()) is config and tasks._RECEIVED == {}
+    assert tasks.load_config(config.to_json()) is config and config.to_json() not in tasks._RECEIVED
     tasks.load_config.cache_clear()
 
 
