@@ -150,6 +150,9 @@ def analyse_design(store_path: str, config_json: str, threads: int | None = 1) -
                 out.update(status="analysed", final=final_bounds(store))  # the client reads no store
             except Exception as exc:
                 out["reason"] = f"{type(exc).__name__}: {exc}"
+    # no later task of this process asks this design's configuration again (a search's next stage is another
+    # fidelity): the cache would hold 64 of them, 25-35 MB each for STS (its closed loop's schedule table)
+    load_config.cache_clear()
     return {**out, "timings": dict(record.timings), "seconds": round(time.perf_counter() - start, 3)}
 
 

@@ -530,3 +530,20 @@ def test_a_metric_naming_no_requirement_of_the_run_is_refused(tmp_path):
                for l in lines)
     assert any("metric 5 ('both'): key 'variable': a requirement's margin is read as the requirement says" in l
                for l in lines)
+
+
+def test_a_designs_whole_analysis_as_one_task_leaves_no_configuration_cached(tmp_path):
+    """analyse_design (a search's task per design) leaves load_config's cache empty: a worker that analyses
+    hundreds of designs would otherwise hold 64 configurations, 25-35 MB each for STS."""
+    from workflow.config import RunConfig
+    from workflow.design.compare import analyse_design
+    from workflow.run.tasks import load_config
+
+    config = RunConfig.from_dict({"problem": {"system": "pendulum"}, "falsification": {"enabled": False},
+                                  "sampling": {"samples": 4, "chunk_size": 4, "validation_samples": 0,
+                                               "corners": False}})
+    load_config.cache_clear()
+    out = analyse_design(str(tmp_path / "d.zarr"), config.to_json())
+    assert out["status"] == "analysed", out["reason"]
+    assert out["computed_chunks"] == {"samples": 1}
+    assert load_config.cache_info().currsize == 0
